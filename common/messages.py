@@ -1,0 +1,513 @@
+"""Every message astro-teleop puts on the wire, and the one msgpack codec for them.
+
+Wire format (language-neutral, see README "Messages"): each message is one msgpack **map**
+with string keys. Two keys are always present:
+
+- ``"type"``: the message type tag (``"trackers"``, ``"joint_state"``, ...), see ``MESSAGE_TYPES``.
+- ``"schema"``: the schema version, :data:`SCHEMA_VERSION`. A decoder rejects other versions.
+
+and the remaining keys are the dataclass fields below, with nested dataclasses as nested maps,
+lists as msgpack arrays, and floats as msgpack floats (ints are accepted where a float is
+expected). Every message starts with a :class:`Header`: a per-publisher sequence number and
+three timestamps that let each stage's latency be measured end to end.
+
+Decoding is strict: unknown type, wrong schema, missing or unknown fields, wrong types,
+non-finite numbers or inconsistent array lengths raise :class:`MessageError`. Services drop and
+count such messages (:class:`DropCounter`), they never crash on them.
+
+Conventions: SI units (m, rad, s, rad/s); timestamps are integer nanoseconds of the UNIX
+epoch (``time.time_ns()``) on the clock of the machine that wrote them (keep machines in NTP/PTP
+sync to compare across them); quaternions are ``[x, y, z, w]`` (Hamilton, unit norm);
+poses are expressed in the frame named by the message (``robot_base``: x forward, y left, z up).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import threading
+import time
+import types
+import typing
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, Literal, get_args, get_origin, get_type_hints
+
+import msgpack
+
+SCHEMA_VERSION = 1
+"""Bumped on any incompatible change of a message below."""
+
+MAX_MESSAGE_BYTES = 1 << 20
+"""Larger payloads are rejected before decoding [bytes]."""
+
+TrackerName = Literal["head", "left", "right", "waist"]
+Side = Literal["left", "right"]
+BridgeMode = Literal["following", "holding", "disconnected", "fault"]
+
+
+class MessageError(ValueError):
+    """A payload that is not a valid astro-teleop message; ``field`` names the offending path."""
+
+    def __init__(self, field_path: str, reason: str) -> None:
+        self.field = field_path
+        self.reason = reason
+        super().__init__(f"{field_path}: {reason}" if field_path else reason)
+
+
+def now_ns() -> int:
+    """Wall-clock time [ns since the UNIX epoch], the clock of every timestamp on the wire."""
+    return time.time_ns()
+
+
+@dataclass
+class Header:
+    """Common to every message.
+
+    Attributes:
+        seq: per-publisher sequence number, +1 per message, starting at 0 [count].
+        stamp_ns: when this message was sent [ns].
+        origin_ns: when the oldest measurement this message derives from was sensed [ns]
+            (a tracker frame's headset pose sample for a joint command), so
+            ``receive time - origin_ns`` is the end-to-end latency up to this stage.
+        source: publisher id, ``"<service>/<instance>"`` (e.g. ``"ik/astro-1"``).
+    """
+
+    seq: int = 0
+    stamp_ns: int = 0
+    origin_ns: int = 0
+    source: str = ""
+
+
+@dataclass
+class Pose:
+    """A rigid transform: ``position_m`` [m] and unit quaternion ``orientation_xyzw``."""
+
+    position_m: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    orientation_xyzw: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0, 1.0])
+
+    _lengths: ClassVar[dict[str, int]] = {"position_m": 3, "orientation_xyzw": 4}
+
+
+@dataclass
+class TrackerPose:
+    """One 6-DoF tracker sample in the robot base frame (after the gateway's calibration).
+
+    Attributes:
+        name: which tracker: ``head`` (headset), ``left``/``right`` (controllers), ``waist``.
+        pose: tracker pose in the frame of the enclosing message.
+        valid: false while the tracker is not tracked (occluded, off); receivers hold then.
+        sensed_ns: when the VR runtime sampled it [ns].
+    """
+
+    name: TrackerName
+    pose: Pose
+    valid: bool = True
+    sensed_ns: int = 0
+
+
+@dataclass
+class ControllerInput:
+    """Raw controller input, for recording and for clients that map input themselves.
+
+    Attributes:
+        side: ``left`` or ``right``.
+        layout: controller layout name (``quest_touch``, ``index``, ``vive_wand``, ``scripted``).
+        buttons: pressed state, keyed by the layout button names (``trigger``, ``grip``, ``a``).
+        axes: analog values, keyed by name (``trigger`` 0..1, ``thumbstick_x`` -1..1, ...) [1].
+    """
+
+    side: Side
+    layout: str = "scripted"
+    buttons: dict[str, bool] = field(default_factory=dict)
+    axes: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class GraspIntent:
+    """What the operator asks one hand to do.
+
+    Attributes:
+        side: ``left`` or ``right``.
+        grasp_type: one of the robot config's grasp types (``power``, ``pinch``, ...).
+        closure: 0 = open, 1 = closed [1].
+    """
+
+    side: Side
+    grasp_type: str = "power"
+    closure: float = 0.0
+
+
+@dataclass
+class OperatorState:
+    """The operator's intent, as mapped by the gateway from buttons and axes.
+
+    Attributes:
+        enabled: deadman held; false holds the whole robot.
+        engaged_sets: joint sets the trackers currently command (clutched in): any of
+            ``left_arm``, ``right_arm``, ``head``, ``torso``; the others hold.
+        grasps: one intent per hand.
+        hand_lock: hold the current relative pose between the hands (two-handed pick-up).
+        calibrated: the tracker poses are calibrated into the robot frame.
+    """
+
+    enabled: bool = False
+    engaged_sets: list[str] = field(default_factory=list)
+    grasps: list[GraspIntent] = field(default_factory=list)
+    hand_lock: bool = False
+    calibrated: bool = False
+
+
+@dataclass
+class TrackerFrame:
+    """Gateway -> IK server, at the tracker rate (default 90 Hz). Key ``.../trackers``.
+
+    Attributes:
+        frame: frame of every tracker pose (``robot_base``).
+        trackers: the four tracker samples (a missing tracker is simply absent).
+        controllers: raw input of each controller.
+        operator: the mapped operator intent.
+    """
+
+    TYPE: ClassVar[str] = "trackers"
+    header: Header
+    trackers: list[TrackerPose]
+    controllers: list[ControllerInput] = field(default_factory=list)
+    operator: OperatorState = field(default_factory=OperatorState)
+    frame: str = "robot_base"
+
+
+@dataclass
+class GraspState:
+    """Measured state of one hand: ``grasp_type`` and ``closure`` 0..1 [1]."""
+
+    side: Side
+    grasp_type: str = "power"
+    closure: float = 0.0
+
+
+@dataclass
+class JointState:
+    """Robot bridge -> everyone, at the robot rate (default 500 Hz). Key ``.../joint_state``.
+
+    Attributes:
+        names: actuated joint names, in the order of every array below.
+        position_rad: measured joint positions [rad].
+        velocity_rad_s: measured joint velocities [rad/s].
+        mode: ``following`` commands, ``holding`` (watchdog or no command yet),
+            ``disconnected`` or ``fault``.
+        grasps: measured state of each hand.
+        last_command_seq: ``header.seq`` of the last joint command applied (-1: none).
+        command_latency_ms: age of the last applied command at application,
+            ``apply time - command header.stamp_ns`` [ms] (-1: none).
+        end_to_end_latency_ms: ``apply time - command header.origin_ns``: from tracker sensing to
+            the robot applying it [ms] (-1: none).
+    """
+
+    TYPE: ClassVar[str] = "joint_state"
+    header: Header
+    names: list[str]
+    position_rad: list[float]
+    velocity_rad_s: list[float]
+    mode: BridgeMode = "holding"
+    grasps: list[GraspState] = field(default_factory=list)
+    last_command_seq: int = -1
+    command_latency_ms: float = -1.0
+    end_to_end_latency_ms: float = -1.0
+
+    _same_length: ClassVar[tuple[str, ...]] = ("names", "position_rad", "velocity_rad_s")
+
+
+@dataclass
+class JointCommand:
+    """IK server -> robot bridge, at the control rate (default 250 Hz). Key ``.../joint_command``.
+
+    Attributes:
+        names: joint names, in the order of the arrays below.
+        position_rad: commanded joint positions [rad] (within limits by construction).
+        velocity_rad_s: commanded joint velocities (feed-forward) [rad/s].
+        source_seq: ``header.seq`` of the tracker frame this command was computed from (-1: none).
+    """
+
+    TYPE: ClassVar[str] = "joint_command"
+    header: Header
+    names: list[str]
+    position_rad: list[float]
+    velocity_rad_s: list[float]
+    source_seq: int = -1
+
+    _same_length: ClassVar[tuple[str, ...]] = ("names", "position_rad", "velocity_rad_s")
+
+
+@dataclass
+class GraspCommand:
+    """IK server -> robot bridge, whenever the operator's grasp intent changes and at 10 Hz.
+
+    Key ``.../grasp_command``.
+    """
+
+    TYPE: ClassVar[str] = "grasp_command"
+    header: Header
+    grasps: list[GraspIntent]
+
+
+@dataclass
+class PairDistance:
+    """Signed distance between two collision shapes [m] (negative in penetration)."""
+
+    a: str
+    b: str
+    distance_m: float
+
+
+@dataclass
+class TaskTarget:
+    """The target a task is servoing to, in the robot base frame (for previews and logs)."""
+
+    task: str
+    pose: Pose
+    error: float = 0.0
+
+
+@dataclass
+class IkPreview:
+    """IK server -> preview, at up to 60 Hz: the solution being commanded. Key ``.../ik/preview``.
+
+    Attributes:
+        names / position_rad: the IK solution [rad].
+        targets: the active task targets.
+        near_pairs: collision pairs within the barrier's activation distance.
+        operator: the operator state the solution was computed with.
+    """
+
+    TYPE: ClassVar[str] = "ik_preview"
+    header: Header
+    names: list[str]
+    position_rad: list[float]
+    targets: list[TaskTarget] = field(default_factory=list)
+    near_pairs: list[PairDistance] = field(default_factory=list)
+    operator: OperatorState = field(default_factory=OperatorState)
+
+    _same_length: ClassVar[tuple[str, ...]] = ("names", "position_rad")
+
+
+@dataclass
+class StageLatency:
+    """Latency statistics of one stage over the last diagnostics window [ms]."""
+
+    stage: str
+    p50_ms: float
+    p99_ms: float
+    max_ms: float
+    count: int
+
+
+@dataclass
+class Diagnostics:
+    """Any service -> monitoring, at 2 Hz. Key ``.../<service>/diagnostics``.
+
+    Attributes:
+        service: ``gateway``, ``ik``, ``bridge`` or ``preview``.
+        rate_hz: achieved main-loop rate over the window [Hz].
+        latencies: per-stage latency (e.g. ``trackers->ik``, ``ik_solve``, ``command->apply``,
+            ``end_to_end``).
+        counters: monotonic counters (``dropped_malformed``, ``ik_failures``, ...).
+        values: current scalar readings (``min_distance_m``, ``active_pairs``...).
+        status: short human-readable state.
+    """
+
+    TYPE: ClassVar[str] = "diagnostics"
+    header: Header
+    service: str
+    rate_hz: float = 0.0
+    latencies: list[StageLatency] = field(default_factory=list)
+    counters: dict[str, int] = field(default_factory=dict)
+    values: dict[str, float] = field(default_factory=dict)
+    status: str = ""
+
+
+Message = TrackerFrame | JointState | JointCommand | GraspCommand | IkPreview | Diagnostics
+
+MESSAGE_TYPES: dict[str, type] = {
+    cls.TYPE: cls
+    for cls in (TrackerFrame, JointState, JointCommand, GraspCommand, IkPreview, Diagnostics)
+}
+
+
+# --------------------------------------------------------------------------- codec
+
+_HINTS: dict[type, dict[str, Any]] = {}
+
+
+def _hints(cls: type) -> dict[str, Any]:
+    hints = _HINTS.get(cls)
+    if hints is None:
+        names = {f.name for f in dataclasses.fields(cls)}
+        hints = {k: v for k, v in get_type_hints(cls).items() if k in names}
+        _HINTS[cls] = hints
+    return hints
+
+
+def _to_wire(obj: Any) -> Any:
+    if dataclasses.is_dataclass(obj):
+        return {f.name: _to_wire(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+    if isinstance(obj, list | tuple):
+        return [_to_wire(v) for v in obj]
+    if isinstance(obj, dict):
+        return {k: _to_wire(v) for k, v in obj.items()}
+    if hasattr(obj, "tolist"):  # numpy arrays and scalars
+        return obj.tolist()
+    return obj
+
+
+def encode(msg: Any) -> bytes:
+    """Encode a message dataclass to msgpack bytes (adds ``type`` and ``schema``)."""
+    tag = getattr(type(msg), "TYPE", None)
+    if tag not in MESSAGE_TYPES:
+        raise MessageError("", f"not a message type: {type(msg).__name__}")
+    body = _to_wire(msg)
+    body["type"] = tag
+    body["schema"] = SCHEMA_VERSION
+    return msgpack.packb(body, use_bin_type=True)
+
+
+def _check(value: Any, hint: Any, path: str) -> Any:
+    origin = get_origin(hint)
+    if origin is Literal:
+        if value not in get_args(hint):
+            raise MessageError(path, f"{value!r} not one of {list(get_args(hint))}")
+        return value
+    if origin in (typing.Union, types.UnionType):
+        for arg in get_args(hint):
+            try:
+                return _check(value, arg, path)
+            except MessageError:
+                continue
+        raise MessageError(path, f"unexpected value {value!r}")
+    if dataclasses.is_dataclass(hint):
+        if not isinstance(value, dict):
+            raise MessageError(path, f"expected a map, got {type(value).__name__}")
+        return _from_wire(hint, value, path)
+    if origin is list:
+        if not isinstance(value, list):
+            raise MessageError(path, f"expected an array, got {type(value).__name__}")
+        (item,) = get_args(hint)
+        return [_check(v, item, f"{path}[{i}]") for i, v in enumerate(value)]
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise MessageError(path, f"expected a map, got {type(value).__name__}")
+        _, val_hint = get_args(hint)
+        out = {}
+        for k, v in value.items():
+            if not isinstance(k, str):
+                raise MessageError(path, f"map key {k!r} is not a string")
+            out[k] = _check(v, val_hint, f"{path}.{k}")
+        return out
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise MessageError(path, f"expected a number, got {type(value).__name__}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise MessageError(path, f"non-finite number {value}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise MessageError(path, f"expected an integer, got {type(value).__name__}")
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise MessageError(path, f"expected a boolean, got {type(value).__name__}")
+        return value
+    if hint is str:
+        if not isinstance(value, str):
+            raise MessageError(path, f"expected a string, got {type(value).__name__}")
+        return value
+    raise MessageError(path, f"unsupported field type {hint!r}")  # pragma: no cover
+
+
+def _from_wire(cls: type, data: Mapping[str, Any], path: str) -> Any:
+    hints = _hints(cls)
+    unknown = [k for k in data if k not in hints]
+    if unknown:
+        raise MessageError(f"{path}.{unknown[0]}".lstrip("."), "unknown field")
+    kwargs = {}
+    for f in dataclasses.fields(cls):
+        sub = f"{path}.{f.name}".lstrip(".")
+        if f.name in data:
+            kwargs[f.name] = _check(data[f.name], hints[f.name], sub)
+        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+            raise MessageError(sub, "missing field")
+    for name, n in getattr(cls, "_lengths", {}).items():
+        if name in kwargs and len(kwargs[name]) != n:
+            raise MessageError(f"{path}.{name}".lstrip("."), f"expected {n} items")
+    same = getattr(cls, "_same_length", ())
+    lengths = {name: len(kwargs[name]) for name in same if name in kwargs}
+    if len(set(lengths.values())) > 1:
+        raise MessageError(path or cls.TYPE, f"array lengths differ: {lengths}")
+    return cls(**kwargs)
+
+
+def decode(payload: bytes | bytearray | memoryview, expected: type | None = None) -> Any:
+    """Decode msgpack bytes into a message dataclass; raise :class:`MessageError` if invalid.
+
+    Args:
+        payload: the bytes received.
+        expected: if given, the message must be of this class.
+    """
+    if len(payload) > MAX_MESSAGE_BYTES:
+        raise MessageError("", f"payload of {len(payload)} bytes exceeds {MAX_MESSAGE_BYTES}")
+    try:
+        data = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True)
+    except Exception as exc:  # msgpack raises several unrelated exception types
+        raise MessageError("", f"not msgpack: {exc}") from None
+    if not isinstance(data, dict):
+        raise MessageError("", f"expected a msgpack map, got {type(data).__name__}")
+    tag = data.pop("type", None)
+    schema = data.pop("schema", None)
+    cls = MESSAGE_TYPES.get(tag) if isinstance(tag, str) else None
+    if cls is None:
+        raise MessageError("type", f"unknown message type {tag!r}; known: {sorted(MESSAGE_TYPES)}")
+    if schema != SCHEMA_VERSION:
+        raise MessageError("schema", f"schema {schema!r} is not the supported {SCHEMA_VERSION}")
+    if expected is not None and cls is not expected:
+        raise MessageError("type", f"expected {expected.TYPE!r}, got {tag!r}")
+    return _from_wire(cls, data, "")
+
+
+class DropCounter:
+    """Thread-safe count of dropped inbound messages, by reason, with the last error kept."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self.counts: dict[str, int] = {}
+        self.last_error: str = ""
+
+    def drop(self, reason: str, error: Exception | str = "") -> None:
+        with self._lock:
+            self.counts[reason] = self.counts.get(reason, 0) + 1
+            if error:
+                self.last_error = str(error)
+
+    @property
+    def total(self) -> int:
+        with self._lock:
+            return sum(self.counts.values())
+
+
+class SequenceCounter:
+    """Makes headers: ``seq`` +1 per call, stamps ``stamp_ns`` now."""
+
+    def __init__(self, source: str) -> None:
+        self.source = source
+        self._seq = 0
+
+    def next(self, origin_ns: int | None = None) -> Header:
+        t = now_ns()
+        header = Header(
+            seq=self._seq,
+            stamp_ns=t,
+            origin_ns=t if origin_ns is None else origin_ns,
+            source=self.source,
+        )
+        self._seq += 1
+        return header

@@ -1,0 +1,121 @@
+"""Zenoh session configuration shared by every service: typed config, CLI flags, opening.
+
+Defaults are safe for a single machine and for containers: multicast scouting is off and every
+link is an explicit endpoint. ``config_file`` passes a full Zenoh JSON5 config through (the place
+for TLS/mTLS certificates, user/password and access control); the typed fields are then applied
+on top of it, so a flag always wins over the file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import zenoh
+
+ZenohMode = Literal["peer", "client", "router"]
+
+DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
+
+
+@dataclass
+class ZenohConfig:
+    """How a service joins the Zenoh network.
+
+    Attributes:
+        mode: ``peer`` (default; opens even when its router is not up yet and keeps retrying),
+            ``client`` (only talks through a router; fails at once if none answers) or
+            ``router``.
+        connect: endpoints to connect to, e.g. ``["tcp/10.0.0.2:7447"]``.
+        listen: endpoints to listen on, e.g. ``["tcp/0.0.0.0:7447"]`` (empty: Zenoh's default,
+            an ephemeral port for peers).
+        multicast_scouting: discover peers by UDP multicast (off: explicit endpoints only).
+        config_file: a Zenoh JSON5 config file used as the base (security settings live there).
+        lease_ms: transport lease; a silent peer is declared gone after it [ms].
+        connect_retry_max_ms: maximum back-off between reconnection attempts [ms].
+    """
+
+    mode: ZenohMode = "peer"
+    connect: list[str] = field(default_factory=lambda: [DEFAULT_ROUTER_ENDPOINT])
+    listen: list[str] = field(default_factory=list)
+    multicast_scouting: bool = False
+    config_file: str = ""
+    lease_ms: int = 2000
+    connect_retry_max_ms: int = 500
+
+
+def build_zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
+    """Turn a :class:`ZenohConfig` into a ``zenoh.Config``."""
+    conf = zenoh.Config.from_file(cfg.config_file) if cfg.config_file else zenoh.Config()
+    conf.insert_json5("mode", json.dumps(cfg.mode))
+    conf.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
+    if cfg.listen:
+        # An explicit empty list would stop a peer from accepting the direct links that gossip
+        # sets up between peers, which silently breaks peer-to-peer delivery: keep Zenoh's
+        # default (an ephemeral port) unless endpoints are given.
+        conf.insert_json5("listen/endpoints", json.dumps(list(cfg.listen)))
+    conf.insert_json5("scouting/multicast/enabled", json.dumps(cfg.multicast_scouting))
+    conf.insert_json5("transport/link/tx/lease", json.dumps(cfg.lease_ms))
+    retry = {
+        "period_init_ms": 100,
+        "period_max_ms": cfg.connect_retry_max_ms,
+        "period_increase_factor": 2,
+    }
+    conf.insert_json5("connect/retry", json.dumps(retry))
+    return conf
+
+
+def open_session(cfg: ZenohConfig) -> zenoh.Session:
+    """Open a Zenoh session; use it as ``with open_session(cfg) as session:``."""
+    return zenoh.open(build_zenoh_config(cfg))
+
+
+def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
+    """The Zenoh flags every astro-teleop command shares."""
+    g = parser.add_argument_group("zenoh")
+    g.add_argument("--mode", choices=["peer", "client", "router"], help="Zenoh session mode")
+    g.add_argument(
+        "--connect",
+        "-e",
+        action="append",
+        metavar="ENDPOINT",
+        help="endpoint to connect to (repeatable), e.g. tcp/127.0.0.1:7447",
+    )
+    g.add_argument(
+        "--listen",
+        "-l",
+        action="append",
+        metavar="ENDPOINT",
+        help="endpoint to listen on (repeatable), e.g. tcp/0.0.0.0:7447",
+    )
+    g.add_argument(
+        "--zenoh-config",
+        metavar="JSON5",
+        type=Path,
+        help="Zenoh JSON5 config file (TLS, access control, ...) used as the base",
+    )
+    g.add_argument(
+        "--multicast-scouting",
+        action="store_true",
+        default=None,
+        help="enable UDP multicast discovery (off by default)",
+    )
+
+
+def zenoh_overrides(args: argparse.Namespace) -> dict[str, object]:
+    """The ``[zenoh]`` table the shared flags override (only flags actually given)."""
+    out: dict[str, object] = {}
+    if getattr(args, "mode", None):
+        out["mode"] = args.mode
+    if getattr(args, "connect", None):
+        out["connect"] = list(args.connect)
+    if getattr(args, "listen", None):
+        out["listen"] = list(args.listen)
+    if getattr(args, "zenoh_config", None):
+        out["config_file"] = str(args.zenoh_config)
+    if getattr(args, "multicast_scouting", None):
+        out["multicast_scouting"] = True
+    return out
