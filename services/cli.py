@@ -1,1 +1,47 @@
-def main(): print("cli ok")
+"""``astro-teleop``: one console entry point, one subcommand per service.
+
+Each service module exposes ``add_arguments(parser)`` and ``run(args) -> int``; they are imported
+only when their subcommand runs, so ``astro-teleop gateway`` on an operator laptop does not load
+the IK stack.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+COMMANDS: dict[str, tuple[str, str]] = {
+    "gateway": ("astro_teleop.services.tracker_gateway.main", "tracker gateway (operator station)"),
+    "ik": ("astro_teleop.services.ik_server.main", "IK server"),
+    "bridge": (
+        "astro_teleop.services.robot_bridge.main",
+        "robot bridge (Astro driver or simulator)",
+    ),
+    "preview": ("astro_teleop.services.mr_preview.main", "mixed-reality preview (viser, browser)"),
+    "up": ("astro_teleop.services.launcher", "all four services in simulation on this machine"),
+    "router": ("astro_teleop.services.router", "a Zenoh router in-process (no zenohd needed)"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="astro-teleop",
+        description="Distributed VR teleoperation of upper-body humanoids over Zenoh.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name, (module, help_text) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        mod = importlib.import_module(module)
+        mod.add_arguments(p)
+        p.set_defaults(_module=mod)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return int(args._module.run(args) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
