@@ -1,0 +1,47 @@
+"""Typed configuration of the IK server (``astro-teleop ik --config ik.toml``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from astro_teleop.common.runtime import ServiceBase
+
+
+@dataclass
+class IkServerConfig(ServiceBase):
+    """IK server settings.
+
+    Attributes:
+        robot_config: robot config TOML (empty: the built-in Astro config).
+        rate_hz: control rate: one IK step and one joint command per period [Hz] (250..1000).
+        preview_rate_hz: rate of ``ik/preview`` messages [Hz].
+        diagnostics_rate_hz: rate of ``ik/diagnostics`` messages [Hz].
+        grasp_rate_hz: grasp commands are re-sent at this rate, and at once on change [Hz].
+        tracker_timeout_ms: trackers older than this hold the robot (and re-anchor on return) [ms].
+        joint_state_timeout_ms: the server waits for a joint state this fresh before it starts
+            commanding, and resynchronises on it when the robot diverged [ms].
+        resync_threshold_rad: if the commanded and measured configuration differ by more than
+            this on any joint (the bridge held, or was restarted), restart from the measurement
+            [rad].
+        clutch_groups: operator joint set -> the robot tasks it engages (task names of the robot
+            config). Empty: derived from the robot config's ``[tasks.*].group``.
+    """
+
+    robot_config: str = ""
+    rate_hz: float = 250.0
+    preview_rate_hz: float = 30.0
+    diagnostics_rate_hz: float = 2.0
+    grasp_rate_hz: float = 10.0
+    tracker_timeout_ms: float = 150.0
+    joint_state_timeout_ms: float = 200.0
+    resync_threshold_rad: float = 0.25
+    clutch_groups: dict[str, list[str]] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        from astro_teleop.common.config import ConfigError
+
+        if not 1.0 <= self.rate_hz <= 2000.0:
+            raise ConfigError("rate_hz", f"must be within 1..2000 Hz, got {self.rate_hz}")
+        for name in ("preview_rate_hz", "diagnostics_rate_hz", "grasp_rate_hz"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(name, "must be > 0")

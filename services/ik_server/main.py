@@ -1,0 +1,47 @@
+"""``astro-teleop ik``: run the IK server."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+
+from astro_teleop.common.runtime import add_common_arguments
+
+log = logging.getLogger("astro_teleop.ik")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_common_arguments(parser)
+    parser.add_argument(
+        "--robot-config", metavar="TOML", help="robot config (default: the built-in Astro)"
+    )
+    parser.add_argument("--rate-hz", type=float, help="control rate [Hz] (default 250)")
+
+
+def load_config(args: argparse.Namespace):
+    from astro_teleop.common.config import load_toml
+    from astro_teleop.common.runtime import common_overrides
+    from astro_teleop.services.ik_server.config import IkServerConfig
+
+    over = common_overrides(args)
+    if args.robot_config:
+        over["robot_config"] = args.robot_config
+    if args.rate_hz:
+        over["rate_hz"] = args.rate_hz
+    return load_toml(IkServerConfig, args.config, over)
+
+
+def run(args: argparse.Namespace) -> int:
+    from astro_teleop.common.robot_model import builtin_robot_config, load_robot
+    from astro_teleop.common.runtime import setup_logging, shutdown_event
+    from astro_teleop.common.zenoh_session import open_session
+    from astro_teleop.services.ik_server.server import IkServer
+
+    setup_logging(args.log_level)
+    config = load_config(args)
+    robot = load_robot(config.robot_config or builtin_robot_config("astro"))
+    server = IkServer(config, robot)
+    with shutdown_event() as stop, open_session(config.zenoh) as session:
+        server.run(session, stop)
+    log.info("IK server stopped")
+    return 0

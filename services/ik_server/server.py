@@ -1,0 +1,296 @@
+"""The IK server: trackers + joint state in, joint commands, grasp commands and previews out.
+
+Each control period (``rate_hz``, default 250 Hz) it takes the latest tracker frame and joint
+state, turns them into task targets (:mod:`.targets`: deadman, clutch, hand-offset lock), runs
+one IK step from the configuration it commanded last, and publishes the result. It starts (and
+restarts after the robot diverged from what it commanded, e.g. after a bridge hold) from the
+measured joint state, so it never commands a jump.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+import zenoh
+
+from astro_teleop.common.config import ConfigError
+from astro_teleop.common.messages import (
+    Diagnostics,
+    DropCounter,
+    GraspCommand,
+    GraspIntent,
+    IkPreview,
+    JointCommand,
+    JointState,
+    MessageError,
+    PairDistance,
+    SequenceCounter,
+    TaskTarget,
+    TrackerFrame,
+    now_ns,
+)
+from astro_teleop.common.robot_model import RobotModel
+from astro_teleop.common.runtime import Inbox, LatencyStats, Publisher, RateLoop
+from astro_teleop.services.ik_server.config import IkServerConfig
+from astro_teleop.services.ik_server.ik import TeleopIk
+from astro_teleop.services.ik_server.targets import TargetShaper, TaskBinding, se3_to_pose
+
+log = logging.getLogger("astro_teleop.ik")
+
+OPERATOR_GROUPS = ("left_arm", "right_arm", "head", "torso")
+
+
+def task_bindings(robot: RobotModel, clutch_groups: dict[str, list[str]]) -> list[TaskBinding]:
+    """One binding per robot task: its tracker (robot config) and its operator group.
+
+    ``clutch_groups`` (IK server config) overrides the groups named in the robot config.
+    """
+    tasks = robot.config.tasks
+    group_of: dict[str, str] = {name: t.group for name, t in tasks.items()}
+    for group, names in clutch_groups.items():
+        if group not in OPERATOR_GROUPS:
+            raise ConfigError(
+                f"clutch_groups.{group}",
+                f"unknown joint set; valid choices: {', '.join(OPERATOR_GROUPS)}",
+            )
+        for name in names:
+            if name not in tasks:
+                raise ConfigError(
+                    f"clutch_groups.{group}",
+                    f"unknown task {name!r}; valid tasks: {', '.join(tasks)}",
+                )
+            group_of[name] = group
+    return [
+        TaskBinding(task=name, tracker=t.tracker, group=group_of[name]) for name, t in tasks.items()
+    ]
+
+
+@dataclass
+class IkServerCounters:
+    steps: int = 0
+    ik_failures: int = 0
+    resyncs: int = 0
+    holds: int = 0
+
+
+class IkServer:
+    """The IK server's main loop; ``run(stop)`` until ``stop`` is set."""
+
+    def __init__(self, config: IkServerConfig, robot: RobotModel) -> None:
+        self.config = config
+        self.robot = robot
+        self.keys = config.network.keys()
+        self.dt_s = 1.0 / config.rate_hz
+        self.ik = TeleopIk(robot, dt_s=self.dt_s)
+        self.bindings = task_bindings(robot, config.clutch_groups)
+        hands = robot.config.hand_tasks
+        self.shaper = TargetShaper(self.bindings, tuple(hands) if hands else None)
+        self.grasp_types = list(robot.config.grasp_types)
+        self.drops = DropCounter()
+        names = list(robot.joint_names)
+        self.trackers: Inbox[TrackerFrame] = Inbox(TrackerFrame, self.drops, self._check_frame)
+        self.joint_state: Inbox[JointState] = Inbox(
+            JointState, self.drops, lambda m: _check_names(m.names, names)
+        )
+        self.latency = LatencyStats()
+        self.counters = IkServerCounters()
+        self.q_cmd: np.ndarray | None = None
+        self._last_tracker_seq = -1
+        self.last_step = None
+        self.ready = threading.Event()
+
+    def _check_frame(self, frame: TrackerFrame) -> None:
+        for g in frame.operator.grasps:
+            if g.grasp_type not in self.grasp_types:
+                raise MessageError(
+                    "operator.grasps.grasp_type", f"{g.grasp_type!r} not one of {self.grasp_types}"
+                )
+
+    # ------------------------------------------------------------------ main loop
+    def run(self, session: zenoh.Session, stop: threading.Event) -> None:
+        k = self.keys
+        source = f"ik/{self.config.network.instance}"
+        seq_cmd, seq_prev, seq_grasp, seq_diag = (SequenceCounter(source) for _ in range(4))
+        subs = [
+            session.declare_subscriber(k.trackers, self.trackers.on_sample),
+            session.declare_subscriber(k.joint_state, self.joint_state.on_sample),
+        ]
+        pub_cmd = Publisher(session, k.joint_command)
+        pub_grasp = Publisher(session, k.grasp_command)
+        pub_prev = Publisher(session, k.ik_preview, express=False)
+        pub_diag = Publisher(session, k.diagnostics("ik"), express=False)
+        token = session.liveliness().declare_token(k.alive("ik"))
+        loop = RateLoop(self.config.rate_hz, stop)
+        next_prev = next_diag = next_grasp = 0.0
+        last_grasps: list[GraspIntent] | None = None
+        log.info(
+            "IK server for %s at %.0f Hz on %s", self.robot.config.name, self.config.rate_hz, k.root
+        )
+        try:
+            while not stop.is_set():
+                loop.tick()
+                t_start = now_ns()
+                frame_rec = self.trackers.latest()
+                frame = frame_rec.msg if frame_rec else None
+                if not self._sync_with_robot(t_start):
+                    continue
+                fresh = (
+                    frame_rec is not None
+                    and (t_start - frame_rec.received_ns) < self.config.tracker_timeout_ms * 1e6
+                )
+                if frame_rec is not None and frame_rec.msg.header.seq != self._last_tracker_seq:
+                    self._last_tracker_seq = frame_rec.msg.header.seq
+                    self.latency.add_ns(
+                        "trackers->ik", frame_rec.msg.header.stamp_ns, frame_rec.received_ns
+                    )
+                    self.latency.add_ns(
+                        "sensed->ik", frame_rec.msg.header.origin_ns, frame_rec.received_ns
+                    )
+                step = self._step(frame, fresh)
+                t_done = now_ns()
+                origin = frame.header.origin_ns if (frame is not None and fresh) else t_done
+                pub_cmd.put(
+                    JointCommand(
+                        header=seq_cmd.next(origin_ns=origin),
+                        names=list(self.robot.joint_names),
+                        position_rad=self.q_cmd.tolist(),  # type: ignore[union-attr]
+                        velocity_rad_s=step.qdot.tolist(),
+                        source_seq=frame.header.seq if frame is not None else -1,
+                    )
+                )
+                self.latency.add_ns("ik_step", t_start, t_done)
+                now = time.monotonic()
+                grasps = self._grasps(frame)
+                if grasps is not None and (grasps != last_grasps or now >= next_grasp):
+                    pub_grasp.put(
+                        GraspCommand(header=seq_grasp.next(origin_ns=origin), grasps=grasps)
+                    )
+                    last_grasps, next_grasp = grasps, now + 1.0 / self.config.grasp_rate_hz
+                if now >= next_prev:
+                    pub_prev.put(self._preview(seq_prev, frame, step, origin))
+                    next_prev = now + 1.0 / self.config.preview_rate_hz
+                if now >= next_diag:
+                    pub_diag.put(self._diagnostics(seq_diag, loop.rate.hz))
+                    next_diag = now + 1.0 / self.config.diagnostics_rate_hz
+        finally:
+            token.undeclare()
+            for s in subs:
+                s.undeclare()
+            for p in (pub_cmd, pub_grasp, pub_prev, pub_diag):
+                p.undeclare()
+
+    def _sync_with_robot(self, t_ns: int) -> bool:
+        """Start from, or resynchronise on, the measured state; False while there is none."""
+        rec = self.joint_state.latest()
+        if rec is None or (t_ns - rec.received_ns) > self.config.joint_state_timeout_ms * 1e6:
+            if self.q_cmd is not None:
+                log.warning("joint state lost: stopping commands until it returns")
+                self.q_cmd = None
+                self.shaper.reset()
+            return False
+        q_meas = np.asarray(rec.msg.position_rad)
+        if self.q_cmd is None:
+            self.q_cmd = np.clip(q_meas, self.robot.q_lower, self.robot.q_upper)
+            self.shaper.reset()
+            self.ready.set()
+            log.info("starting from the measured joint state")
+        elif np.max(np.abs(self.q_cmd - q_meas)) > self.config.resync_threshold_rad:
+            self.counters.resyncs += 1
+            log.warning("commanded and measured joints diverged: resynchronising")
+            self.q_cmd = np.clip(q_meas, self.robot.q_lower, self.robot.q_upper)
+            self.shaper.reset()
+        return True
+
+    def _step(self, frame: TrackerFrame | None, fresh: bool):
+        q = self.q_cmd
+        current = self.ik.task_poses(q)
+        targets = self.shaper.update(frame, current, fresh)
+        if not targets:
+            self.counters.holds += 1
+        step = self.ik.step(q, targets, self.dt_s)
+        if not step.ok:
+            self.counters.ik_failures += 1
+        self.counters.steps += 1
+        self.q_cmd = step.q_next
+        self.latency.add("ik_solve", step.solve_time_s * 1e3)
+        self.last_step = step
+        return step
+
+    def _grasps(self, frame: TrackerFrame | None) -> list[GraspIntent] | None:
+        if frame is None or not frame.operator.calibrated:
+            return None
+        return [
+            GraspIntent(side=g.side, grasp_type=g.grasp_type, closure=min(1.0, max(0.0, g.closure)))
+            for g in frame.operator.grasps
+        ]
+
+    def _preview(
+        self, seq: SequenceCounter, frame: TrackerFrame | None, step, origin: int
+    ) -> IkPreview:
+        targets = [
+            TaskTarget(task=name, pose=se3_to_pose(T), error=float(step.task_errors.get(name, 0.0)))
+            for name, T in self.shaper.targets.items()
+        ]
+        return IkPreview(
+            header=seq.next(origin_ns=origin),
+            names=list(self.robot.joint_names),
+            position_rad=self.q_cmd.tolist(),  # type: ignore[union-attr]
+            targets=targets,
+            near_pairs=[
+                PairDistance(a=a, b=b, distance_m=float(d)) for a, b, d in step.active_pairs
+            ],
+            operator=frame.operator
+            if frame is not None
+            else IkPreview.__dataclass_fields__["operator"].default_factory(),
+        )
+
+    def _diagnostics(self, seq: SequenceCounter, rate_hz: float) -> Diagnostics:
+        c = self.counters
+        step = self.last_step
+        counters = {
+            "steps": c.steps,
+            "ik_failures": c.ik_failures,
+            "resyncs": c.resyncs,
+            "hold_steps": c.holds,
+            "dropped_total": self.drops.total,
+        }
+        counters.update({f"dropped_{k}": v for k, v in self.drops.counts.items()})
+        values = {
+            "active_pairs": float(len(step.active_pairs)) if step else 0.0,
+            "min_distance_m": float(step.min_distance_m) if step else float("nan"),
+            "hand_lock": float(self.shaper.locked),
+            "active_tasks": float(len(self.shaper.targets)),
+        }
+        values = {k: v for k, v in values.items() if np.isfinite(v)}
+        status = (
+            "waiting for joint state"
+            if self.q_cmd is None
+            else (
+                f"tracking {len(self.shaper.targets)} tasks" if self.shaper.targets else "holding"
+            )
+        )
+        return Diagnostics(
+            header=seq.next(),
+            service="ik",
+            rate_hz=rate_hz,
+            latencies=self.latency.summary(),
+            counters=counters,
+            values=values,
+            status=status,
+        )
+
+
+def _check_names(names: list[str], expected: list[str]) -> None:
+    if names != expected:
+        raise MessageError("names", f"joint names {names} differ from the robot's {expected}")
+
+
+def pose_error(A: pin.SE3, B: pin.SE3) -> tuple[float, float]:
+    """Distance between two poses: ([m], [rad])."""
+    d = A.inverse() * B
+    return float(np.linalg.norm(d.translation)), float(np.linalg.norm(pin.log3(d.rotation)))

@@ -1,0 +1,180 @@
+"""From tracker frames and operator intent to IK task targets: deadman, clutch, hand-offset lock.
+
+All motion is **relative**: when a task becomes active (deadman pressed, its joint set clutched
+in, its tracker tracked again, trackers fresh again) it anchors the tracker's pose ``T_k0`` and the
+task frame's current commanded pose ``T_r0``; from then on its target is the tracker's motion
+since the anchor applied to ``T_r0`` in the base frame::
+
+    p_target = p_r0 + (p_k - p_k0)
+    R_target = (R_k R_k0^T) R_r0
+
+so engaging never makes the robot jump, and a task that is not active has no target and holds.
+
+Hand-offset lock: on engaging, the two hand targets ``T_L0, T_R0`` and the controllers' mean
+frame ``M0`` (mean position, rotation halfway along the geodesic between the two) are stored;
+while locked, the mean frame's motion (``dp = p_M - p_M0``, ``dR = R_M R_M0^T``) moves the pair
+rigidly about its centre ``c0 = (p_L0 + p_R0) / 2``::
+
+    p_X = c0 + dp + dR (p_X0 - c0),   R_X = dR R_X0     (X in {L, R})
+
+which keeps ``T_L^-1 T_R`` exactly constant in the targets. Releasing re-anchors both hands at
+their locked targets, so it causes no jump either.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+
+from astro_teleop.common.messages import OperatorState, Pose, TrackerFrame
+
+
+def pose_to_se3(pose: Pose) -> pin.SE3:
+    """Wire pose (position [m], quaternion xyzw) -> pin.SE3 (quaternion normalised)."""
+    x, y, z, w = pose.orientation_xyzw
+    quat = pin.Quaternion(w, x, y, z)
+    norm = quat.norm()
+    if not np.isfinite(norm) or norm < 1e-9:
+        raise ValueError("degenerate quaternion")
+    quat.normalize()
+    return pin.SE3(quat.matrix(), np.asarray(pose.position_m, dtype=float))
+
+
+def se3_to_pose(T: pin.SE3) -> Pose:
+    q = pin.Quaternion(T.rotation)
+    return Pose(position_m=T.translation.tolist(), orientation_xyzw=[q.x, q.y, q.z, q.w])
+
+
+def _mean_frame(A: pin.SE3, B: pin.SE3) -> pin.SE3:
+    R = A.rotation @ pin.exp3(0.5 * pin.log3(A.rotation.T @ B.rotation))
+    return pin.SE3(R, 0.5 * (A.translation + B.translation))
+
+
+@dataclass
+class _Anchor:
+    tracker: pin.SE3
+    robot: pin.SE3
+
+
+@dataclass
+class _Lock:
+    left0: pin.SE3
+    right0: pin.SE3
+    mean0: pin.SE3
+
+
+@dataclass
+class TaskBinding:
+    """Which tracker drives a task, and which operator joint set (clutch group) it belongs to."""
+
+    task: str
+    tracker: str
+    group: str
+
+
+class TargetShaper:
+    """Stateful: call :meth:`update` once per control step.
+
+    Args:
+        bindings: one per IK task.
+        hand_tasks: names of the (left, right) hand tasks for the hand-offset lock, or None.
+    """
+
+    def __init__(self, bindings: list[TaskBinding], hand_tasks: tuple[str, str] | None) -> None:
+        self.bindings = bindings
+        self.hand_tasks = hand_tasks
+        self._anchors: dict[str, _Anchor] = {}
+        self._lock: _Lock | None = None
+        self.targets: dict[str, pin.SE3] = {}
+        self.locked = False
+
+    def reset(self) -> None:
+        """Forget every anchor (the robot holds until tasks re-engage)."""
+        self._anchors.clear()
+        self._lock = None
+        self.locked = False
+        self.targets = {}
+
+    def update(
+        self,
+        frame: TrackerFrame | None,
+        current: Mapping[str, pin.SE3],
+        fresh: bool,
+    ) -> dict[str, pin.SE3]:
+        """Targets for this step.
+
+        Args:
+            frame: the latest tracker frame (None: none yet).
+            current: each task frame's pose at the configuration being commanded now.
+            fresh: the frame is recent enough to act on.
+        """
+        op = frame.operator if frame is not None else OperatorState()
+        live = frame is not None and fresh and op.enabled and op.calibrated
+        poses: dict[str, pin.SE3] = {}
+        if live:
+            for tp in frame.trackers:  # type: ignore[union-attr]
+                if tp.valid:
+                    try:
+                        poses[tp.name] = pose_to_se3(tp.pose)
+                    except ValueError:
+                        continue
+        engaged = set(op.engaged_sets) if live else set()
+        targets: dict[str, pin.SE3] = {}
+        for b in self.bindings:
+            tracker = poses.get(b.tracker)
+            if b.group not in engaged or tracker is None:
+                self._anchors.pop(b.task, None)
+                continue
+            anchor = self._anchors.get(b.task)
+            if anchor is None:
+                anchor = _Anchor(tracker=tracker, robot=current[b.task])
+                self._anchors[b.task] = anchor
+            targets[b.task] = self._relative(anchor, tracker)
+        self._apply_hand_lock(live and op.hand_lock, targets, poses)
+        self.targets = targets
+        return targets
+
+    @staticmethod
+    def _relative(anchor: _Anchor, tracker: pin.SE3) -> pin.SE3:
+        dR = tracker.rotation @ anchor.tracker.rotation.T
+        p = anchor.robot.translation + (tracker.translation - anchor.tracker.translation)
+        return pin.SE3(dR @ anchor.robot.rotation, p)
+
+    def _hand_trackers(self) -> tuple[str, str] | None:
+        if self.hand_tasks is None:
+            return None
+        by_task = {b.task: b.tracker for b in self.bindings}
+        return by_task[self.hand_tasks[0]], by_task[self.hand_tasks[1]]
+
+    def _apply_hand_lock(
+        self, want: bool, targets: dict[str, pin.SE3], poses: Mapping[str, pin.SE3]
+    ) -> None:
+        trackers = self._hand_trackers()
+        if trackers is None or self.hand_tasks is None:
+            return
+        lt, rt = self.hand_tasks
+        both = lt in targets and rt in targets
+        if want and both:
+            mean = _mean_frame(poses[trackers[0]], poses[trackers[1]])
+            if self._lock is None:
+                self._lock = _Lock(left0=targets[lt], right0=targets[rt], mean0=mean)
+            lock = self._lock
+            dR = mean.rotation @ lock.mean0.rotation.T
+            dp = mean.translation - lock.mean0.translation
+            c0 = 0.5 * (lock.left0.translation + lock.right0.translation)
+            for task, T0 in ((lt, lock.left0), (rt, lock.right0)):
+                targets[task] = pin.SE3(dR @ T0.rotation, c0 + dp + dR @ (T0.translation - c0))
+            self.locked = True
+            return
+        if self._lock is not None:
+            # Released (or a hand dropped out): continue relative motion from the locked targets.
+            for task, tracker in ((lt, trackers[0]), (rt, trackers[1])):
+                if task in targets and tracker in poses:
+                    held = self.targets.get(task, targets[task])
+                    self._anchors[task] = _Anchor(tracker=poses[tracker], robot=held)
+                    targets[task] = held
+            self._lock = None
+        self.locked = False
