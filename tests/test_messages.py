@@ -1,0 +1,217 @@
+"""Every wire message round-trips through the one codec; bad payloads raise MessageError."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import msgpack
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from astro_teleop.common import messages as m
+
+finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+names = st.text(min_size=1, max_size=12)
+header = st.builds(
+    m.Header,
+    seq=st.integers(0, 2**63 - 1),
+    stamp_ns=st.integers(0, 2**63 - 1),
+    origin_ns=st.integers(0, 2**63 - 1),
+    source=st.text(max_size=20),
+)
+pose = st.builds(
+    m.Pose,
+    position_m=st.lists(finite, min_size=3, max_size=3),
+    orientation_xyzw=st.lists(finite, min_size=4, max_size=4),
+)
+side = st.sampled_from(["left", "right"])
+grasp = st.builds(m.GraspIntent, side=side, grasp_type=names, closure=finite)
+operator = st.builds(
+    m.OperatorState,
+    enabled=st.booleans(),
+    engaged_sets=st.lists(st.sampled_from(["left_arm", "right_arm", "head"])),
+    grasps=st.lists(grasp, max_size=2),
+    hand_lock=st.booleans(),
+    calibrated=st.booleans(),
+)
+tracker = st.builds(
+    m.TrackerPose,
+    name=st.sampled_from(["head", "left", "right", "waist"]),
+    pose=pose,
+    valid=st.booleans(),
+    sensed_ns=st.integers(0, 2**62),
+)
+controller = st.builds(
+    m.ControllerInput,
+    side=side,
+    layout=names,
+    buttons=st.dictionaries(names, st.booleans(), max_size=4),
+    axes=st.dictionaries(names, finite, max_size=4),
+)
+
+
+@st.composite
+def joint_arrays(draw: st.DrawFn) -> tuple[list[str], list[float], list[float]]:
+    n = draw(st.integers(0, 20))
+    return (
+        draw(st.lists(names, min_size=n, max_size=n)),
+        draw(st.lists(finite, min_size=n, max_size=n)),
+        draw(st.lists(finite, min_size=n, max_size=n)),
+    )
+
+
+@st.composite
+def any_message(draw: st.DrawFn) -> object:
+    kind = draw(st.sampled_from(sorted(m.MESSAGE_TYPES)))
+    h = draw(header)
+    if kind == "trackers":
+        return m.TrackerFrame(
+            header=h,
+            trackers=draw(st.lists(tracker, max_size=4)),
+            controllers=draw(st.lists(controller, max_size=2)),
+            operator=draw(operator),
+        )
+    if kind in ("joint_state", "joint_command"):
+        n, p, v = draw(joint_arrays())
+        if kind == "joint_state":
+            return m.JointState(
+                header=h,
+                names=n,
+                position_rad=p,
+                velocity_rad_s=v,
+                mode=draw(st.sampled_from(["following", "holding"])),
+                grasps=[m.GraspState(side="left", closure=0.5)],
+                last_command_seq=draw(st.integers(-1, 10**9)),
+            )
+        return m.JointCommand(
+            header=h,
+            names=n,
+            position_rad=p,
+            velocity_rad_s=v,
+            source_seq=draw(st.integers(-1, 10**9)),
+        )
+    if kind == "grasp_command":
+        return m.GraspCommand(header=h, grasps=draw(st.lists(grasp, max_size=2)))
+    if kind == "ik_preview":
+        n, p, _ = draw(joint_arrays())
+        return m.IkPreview(
+            header=h,
+            names=n,
+            position_rad=p,
+            targets=[m.TaskTarget(task="left_hand", pose=draw(pose))],
+            near_pairs=[m.PairDistance(a="a", b="b", distance_m=draw(finite))],
+            operator=draw(operator),
+        )
+    return m.Diagnostics(
+        header=h,
+        service="ik",
+        rate_hz=draw(finite),
+        latencies=[m.StageLatency("ik_solve", 0.1, 0.2, 0.3, 4)],
+        counters=draw(st.dictionaries(names, st.integers(0, 10**9), max_size=3)),
+        values=draw(st.dictionaries(names, finite, max_size=3)),
+        status="ok",
+    )
+
+
+@settings(max_examples=300, deadline=None)
+@given(any_message())
+def test_every_message_round_trips(msg: object) -> None:
+    decoded = m.decode(m.encode(msg))
+    assert type(decoded) is type(msg)
+    assert decoded == msg
+
+
+def test_every_message_type_is_covered_and_tagged() -> None:
+    for tag, cls in m.MESSAGE_TYPES.items():
+        assert tag == cls.TYPE
+        assert dataclasses.fields(cls)[0].name == "header", f"{tag} must start with a header"
+
+
+def _valid_state() -> m.JointState:
+    return m.JointState(
+        header=m.Header(seq=3, stamp_ns=5),
+        names=["a", "b"],
+        position_rad=[0.1, 0.2],
+        velocity_rad_s=[0.0, 0.0],
+    )
+
+
+def _raw(msg: object) -> dict:
+    return msgpack.unpackb(m.encode(msg))
+
+
+@pytest.mark.parametrize(
+    ("mutate", "field"),
+    [
+        (lambda d: d.update(type="nope"), "type"),
+        (lambda d: d.update(schema=99), "schema"),
+        (lambda d: d.pop("names"), "names"),
+        (lambda d: d.update(extra=1), "extra"),
+        (lambda d: d.update(position_rad=[0.1]), "joint_state"),
+        (lambda d: d.update(position_rad=[0.1, "x"]), "position_rad[1]"),
+        (lambda d: d.update(position_rad=[0.1, math.nan]), "position_rad[1]"),
+        (lambda d: d.update(position_rad=[0.1, math.inf]), "position_rad[1]"),
+        (lambda d: d.update(mode="dancing"), "mode"),
+        (lambda d: d["header"].update(seq=True), "header.seq"),
+        (lambda d: d["header"].update(seq=1.5), "header.seq"),
+        (lambda d: d.update(header="h"), "header"),
+    ],
+)
+def test_decode_rejects_bad_fields_and_names_them(mutate, field: str) -> None:
+    d = _raw(_valid_state())
+    mutate(d)
+    with pytest.raises(m.MessageError) as err:
+        m.decode(msgpack.packb(d))
+    assert err.value.field.startswith(field), err.value
+
+
+@pytest.mark.parametrize(
+    "payload",
+    [b"", b"\xc1", b"\x93\x01\x02\x03", msgpack.packb("str"), msgpack.packb({1: 2}), b"\xff" * 10],
+)
+def test_decode_rejects_garbage(payload: bytes) -> None:
+    with pytest.raises(m.MessageError):
+        m.decode(payload)
+
+
+def test_decode_rejects_oversized_payload_before_parsing() -> None:
+    with pytest.raises(m.MessageError, match="exceeds"):
+        m.decode(b"\x00" * (m.MAX_MESSAGE_BYTES + 1))
+
+
+def test_decode_expected_type() -> None:
+    payload = m.encode(_valid_state())
+    assert isinstance(m.decode(payload, m.JointState), m.JointState)
+    with pytest.raises(m.MessageError, match="expected 'joint_command'"):
+        m.decode(payload, m.JointCommand)
+
+
+def test_pose_lengths_checked() -> None:
+    frame = m.TrackerFrame(header=m.Header(), trackers=[m.TrackerPose(name="head", pose=m.Pose())])
+    d = _raw(frame)
+    d["trackers"][0]["pose"]["orientation_xyzw"] = [0.0, 0.0, 1.0]
+    with pytest.raises(m.MessageError, match="expected 4 items"):
+        m.decode(msgpack.packb(d))
+
+
+def test_numpy_arrays_encode_as_lists() -> None:
+    import numpy as np
+
+    msg = m.JointCommand(
+        header=m.Header(),
+        names=["a", "b"],
+        position_rad=np.array([1.0, 2.0]),
+        velocity_rad_s=np.zeros(2),
+    )
+    assert m.decode(m.encode(msg)).position_rad == [1.0, 2.0]
+
+
+def test_sequence_counter_increments_and_stamps() -> None:
+    seq = m.SequenceCounter("ik/0")
+    a, b = seq.next(), seq.next(origin_ns=42)
+    assert (a.seq, b.seq) == (0, 1)
+    assert b.stamp_ns >= a.stamp_ns > 0
+    assert b.origin_ns == 42 and a.origin_ns == a.stamp_ns
+    assert a.source == "ik/0"

@@ -1,0 +1,112 @@
+"""Real Zenoh sessions on loopback: the session config, the key layout and the Inbox."""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from pathlib import Path
+
+import pytest
+from netutil import loopback_router, peer_config
+
+from astro_teleop.common.keys import Keys
+from astro_teleop.common.messages import DropCounter, JointState, SequenceCounter, encode
+from astro_teleop.common.runtime import Inbox, Publisher, RateLoop
+from astro_teleop.common.zenoh_session import ZenohConfig, build_zenoh_config, open_session
+
+
+def _state(seq: SequenceCounter, n: int = 2) -> JointState:
+    return JointState(
+        header=seq.next(),
+        names=["a", "b"][:n],
+        position_rad=[0.0, 1.0][:n],
+        velocity_rad_s=[0.0, 0.0][:n],
+    )
+
+
+def _wait(pred, timeout_s: float = 3.0) -> bool:
+    ev = threading.Event()
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if pred():
+            return True
+        ev.wait(0.02)
+    return pred()
+
+
+def test_keys_are_namespaced_and_validated() -> None:
+    k = Keys(prefix="lab/teleop", robot="astro-2")
+    assert k.joint_command == "lab/teleop/astro-2/joint_command"
+    assert k.ik_preview == "lab/teleop/astro-2/ik/preview"
+    assert k.diagnostics("bridge") == "lab/teleop/astro-2/bridge/diagnostics"
+    assert k.alive("ik") == "lab/teleop/astro-2/alive/ik"
+    for bad in ("a*", "", "a b", "$x"):
+        with pytest.raises(ValueError, match="invalid key segment"):
+            Keys(robot=bad)
+
+
+def test_session_config_has_no_multicast_and_explicit_endpoints(tmp_path: Path) -> None:
+    conf = build_zenoh_config(ZenohConfig(mode="client", connect=["tcp/127.0.0.1:9"]))
+    assert json.loads(conf.get_json("scouting/multicast/enabled")) is False
+    assert json.loads(conf.get_json("connect/endpoints")) == ["tcp/127.0.0.1:9"]
+    assert json.loads(conf.get_json("mode")) == "client"
+    # A JSON5 file is the base (security settings live there); typed fields win over it.
+    f = tmp_path / "z.json5"
+    f.write_text('{ mode: "router", transport: { link: { tx: { batch_size: 8192 } } } }')
+    conf = build_zenoh_config(ZenohConfig(mode="peer", config_file=str(f)))
+    assert json.loads(conf.get_json("transport/link/tx/batch_size")) == 8192
+    assert json.loads(conf.get_json("mode")) == "peer"
+
+
+def test_inbox_keeps_latest_and_drops_malformed_and_out_of_order() -> None:
+    keys = Keys()
+    drops = DropCounter()
+    inbox: Inbox[JointState] = Inbox(JointState, drops)
+    with (
+        loopback_router() as (_, ep),
+        open_session(peer_config(ep)) as a,
+        open_session(peer_config(ep)) as b,
+    ):
+        sub = b.declare_subscriber(keys.joint_state, inbox.on_sample)
+        pub = Publisher(a, keys.joint_state)
+        seq = SequenceCounter("bridge/0")
+        first = _state(seq)
+        assert _wait(lambda: (pub.put(first), inbox.latest() is not None)[1])
+        later = _state(seq)
+        a.put(keys.joint_state, b"\x00garbage")
+        a.put(keys.joint_state, encode(_state(seq, n=1))[:-3])  # truncated
+        pub.put(later)
+        pub.put(first)  # replayed, out of order
+        assert _wait(lambda: drops.total >= 3)
+        rec = inbox.latest()
+        assert rec is not None and rec.msg.header.seq == later.header.seq
+        assert drops.counts.get("out_of_order", 0) >= 1
+        assert drops.counts.get("malformed_joint_state", 0) == 2
+        sub.undeclare()
+
+
+def test_peer_opens_before_its_router_and_connects_when_it_appears() -> None:
+    from netutil import free_port
+
+    port = free_port()
+    ep = f"tcp/127.0.0.1:{port}"
+    got: list[int] = []
+    with open_session(peer_config(ep)) as early:  # noqa: SIM117 (opened before the router)
+        with loopback_router(port), open_session(peer_config(ep)) as late:
+            late.declare_subscriber("t/x", lambda s: got.append(1))
+            assert _wait(lambda: (early.put("t/x", b"1"), bool(got))[1], timeout_s=5.0)
+
+
+def test_rate_loop_keeps_rate_without_burst() -> None:
+    stop = threading.Event()
+    loop = RateLoop(200.0, stop)
+    t0 = time.perf_counter()
+    for _ in range(100):
+        loop.tick()
+    elapsed = time.perf_counter() - t0
+    assert 0.45 < elapsed < 0.8, elapsed
+    stop.set()
+    t0 = time.perf_counter()
+    loop.tick()
+    assert time.perf_counter() - t0 < 0.05  # a set stop event never blocks
