@@ -1,0 +1,39 @@
+"""`astro-teleop up`: the whole stack in simulation, as the quick start runs it."""
+
+from __future__ import annotations
+
+import urllib.request
+
+import numpy as np
+from netutil import free_port
+from stackutil import CLI, all_services_alive, interrupt_and_wait, observe, robot_moves, spawn
+
+
+def test_up_runs_the_whole_stack_moves_the_robot_and_stops_within_2s() -> None:
+    port, web = free_port(), free_port()
+    proc = spawn([*CLI, "up", "--port", str(port), "--preview-port", str(web)])
+    try:
+        with observe(f"tcp/127.0.0.1:{port}") as obs:
+            assert obs.wait(lambda: all_services_alive(obs), 60.0), obs.alive
+            assert obs.wait(lambda: robot_moves(obs), 30.0), "scripted operator never moved it"
+            with urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=5) as resp:
+                assert resp.status == 200
+            assert obs.wait(lambda: {"ik", "bridge"} <= obs.diagnostics.keys(), 5.0)
+            ik, bridge = obs.diagnostics["ik"], obs.diagnostics["bridge"]
+            assert ik.rate_hz > 150.0, ik
+            assert bridge.rate_hz > 300.0, bridge
+            e2e = [
+                s.end_to_end_latency_ms for s in obs.states[-200:] if s.end_to_end_latency_ms > 0
+            ]
+            assert e2e and np.median(e2e) < 100.0
+            print(
+                f"\nend-to-end latency tracker->robot: p50 {np.median(e2e):.1f} ms, "
+                f"IK {ik.rate_hz:.0f} Hz, bridge {bridge.rate_hz:.0f} Hz"
+            )
+            q = obs.positions()
+            assert np.all(np.isfinite(q))
+    finally:
+        took_s, out = interrupt_and_wait(proc, timeout_s=10.0)
+    assert took_s < 2.0, f"stopping took {took_s:.2f} s\n{out[-3000:]}"
+    assert proc.returncode == 0, out[-3000:]
+    assert f"http://127.0.0.1:{web}" in out
