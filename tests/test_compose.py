@@ -60,7 +60,8 @@ def test_compose_commands_bring_up_a_working_stack() -> None:
             assert obs.wait(lambda: all_services_alive(obs), 60.0), obs.alive
             assert obs.wait(lambda: robot_moves(obs), 30.0)
     finally:
-        results = {name: interrupt_and_wait(p, 10.0) for name, p in procs.items()}
+        # Services first, then the router they talk through.
+        results = {name: interrupt_and_wait(p, 10.0) for name, p in reversed(procs.items())}
     for name, (took_s, out) in results.items():
         assert took_s < 2.0, f"{name} took {took_s:.2f} s to stop\n{out[-2000:]}"
         assert procs[name].returncode == 0, f"{name}\n{out[-2000:]}"
