@@ -1,0 +1,459 @@
+"""Robot model: a typed robot configuration (TOML) plus the Pinocchio models it describes.
+
+A robot is one URDF and one TOML file. The TOML says everything robot-specific that the IK
+and the services need (see ``docs/ik.md`` for every key); the code holds nothing
+robot-specific, so a differently shaped upper body works by writing a new config.
+
+Conventions:
+    * Joint positions ``q`` [rad] (or [m] for prismatic joints), velocities [rad/s]. Only 1-DoF
+      joints (revolute, prismatic) are supported, so ``nq == nv`` and the order of ``q`` is the
+      order of :attr:`RobotModel.joint_names`.
+    * Targets and task poses are expressed in the *base frame* (``base_frame``), a frame fixed
+      to the universe (the pedestal). Pinocchio's world is the URDF root link.
+    * URDF has no capsule element: with ``collision.cylinders_as_capsules`` (default) every
+      collision ``<cylinder radius=r length=l>`` is read as a capsule of radius ``r`` whose
+      cylindrical part has length ``l`` (total length ``l + 2 r``), which gives the
+      self-collision barrier smooth signed-distance gradients.
+
+Checked collision pairs are every pair of collision geometries minus
+    1. pairs on the same joint (same rigid body),
+    2. *adjacent* pairs: one geometry's joint is the nearest geometry-carrying ancestor joint of
+       the other's (links without geometry between them, e.g. a 3-joint shoulder, are skipped),
+    3. the explicit ``collision.ignore`` list (link or geometry names).
+The neutral posture must be free of contact for every checked pair.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import coal
+import numpy as np
+import pinocchio as pin
+
+from astro_teleop.common.config import ConfigError, load_toml
+
+TaskType = Literal["pose", "orientation", "position_axis", "yaw", "posture"]
+"""Task types understood by the IK (``astro_teleop.services.ik_server.ik.tasks.TASK_TYPES``):
+
+* ``pose``: 6-D pose of ``frame`` (position [m] and orientation [rad]).
+* ``orientation``: 3-D orientation of ``frame`` [rad].
+* ``position_axis``: 1-D position of ``frame`` along the base-frame ``axis`` [m].
+* ``yaw``: 1-D rotation of ``frame`` about the base z axis [rad].
+* ``posture``: joint positions of ``joint_set`` towards the neutral posture [rad]; needs no
+  target and is active every step.
+"""
+
+_ROBOTS_DIR = Path(__file__).resolve().parent / "robots"
+
+
+@dataclass
+class TaskConfig:
+    """One IK task: which frame follows which tracker, through which joints."""
+
+    type: TaskType
+    """Task type (valid choices in :data:`TaskType`)."""
+    joint_set: str
+    """Name of the joint set (key of ``joint_sets``) the task may move; others get zero columns."""
+    frame: str = ""
+    """Frame whose pose is controlled (unused by ``posture``)."""
+    tracker: str = ""
+    """Tracker whose calibrated pose is the target ("" for ``posture``)."""
+    weight: float = 1.0
+    """Task weight ``w_i`` [cost / (task unit/s)^2]; for ``pose`` it weighs the position rows."""
+    orientation_weight: float = 1.0
+    """``pose`` only: weight of the orientation rows relative to ``weight`` [m^2/rad^2]."""
+    gain_per_s: float = 20.0
+    """Proportional gain ``K_p`` [1/s]: the task asks for the velocity ``K_p e``."""
+    axis: Literal["x", "y", "z"] = "x"
+    """``position_axis`` only: base-frame axis along which the frame position is controlled."""
+    max_position_error_m: float = 0.1
+    """Position errors are saturated to this norm [m] before the gain (bounds the pull)."""
+    max_orientation_error_rad: float = 0.6
+    """Orientation / yaw errors are saturated to this norm [rad] before the gain."""
+
+    def __post_init__(self) -> None:
+        for name in ("weight", "orientation_weight", "gain_per_s"):
+            if getattr(self, name) < 0.0:
+                raise ConfigError(name, f"must be >= 0, got {getattr(self, name)}")
+        for name in ("max_position_error_m", "max_orientation_error_rad"):
+            if getattr(self, name) <= 0.0:
+                raise ConfigError(name, f"must be > 0, got {getattr(self, name)}")
+        if self.type != "posture" and not self.frame:
+            raise ConfigError("frame", f"required for task type {self.type!r}")
+
+
+@dataclass
+class HandConfig:
+    """A hand (gripper) of the robot."""
+
+    palm_frame: str
+    """Frame at the palm centre."""
+    tool_frame: str
+    """Frame between the fingertips (tool centre point)."""
+    task: str = ""
+    """Name of the task that moves this hand ("" if none)."""
+
+
+@dataclass
+class BarrierConfig:
+    """Relaxed log barrier on each checked pair's signed distance (see ``ik/barriers.py``)."""
+
+    weight: float = 1.5
+    """Barrier weight ``mu`` [cost]."""
+    horizon_s: float = 0.05
+    """Look-ahead ``tau`` [s]: the barrier is expanded at ``h(q + tau qdot)``."""
+    relaxation_m: float = 0.01
+    """Relaxation threshold ``delta`` [m]: below it the log is replaced by a quadratic."""
+
+    def __post_init__(self) -> None:
+        for name in ("weight", "horizon_s", "relaxation_m"):
+            if getattr(self, name) <= 0.0:
+                raise ConfigError(name, f"must be > 0, got {getattr(self, name)}")
+
+
+@dataclass
+class CollisionConfig:
+    """Which collision pairs are checked and how the barrier acts on them."""
+
+    activation_distance_m: float = 0.05
+    """Pairs farther apart than this [m] contribute nothing (zero value, gradient, Hessian)."""
+    ignore: list[tuple[str, str]] = field(default_factory=list)
+    """Pairs never checked, by link name or geometry name (in addition to adjacent links)."""
+    cylinders_as_capsules: bool = True
+    """Read URDF collision cylinders as capsules (URDF has no capsule element)."""
+    barrier: BarrierConfig = field(default_factory=BarrierConfig)
+
+    def __post_init__(self) -> None:
+        if self.activation_distance_m <= self.barrier.relaxation_m:
+            raise ConfigError(
+                "activation_distance_m",
+                f"must exceed barrier.relaxation_m ({self.barrier.relaxation_m}), "
+                f"got {self.activation_distance_m}",
+            )
+
+
+@dataclass
+class IkConfig:
+    """Solver settings (robot-tunable)."""
+
+    damping_bias: float = 1e-3
+    """Constant part ``w_bar`` of the regularisation ``W = (w_bar + lambda_e E) I`` [cost s^2]."""
+    damping_error_gain: float = 1.0
+    """``lambda_e``: weight of the task error energy ``E = sum_i w_i |e_i|^2`` in ``W``."""
+    backend: Literal["piqp_dense", "qpsolvers"] = "piqp_dense"
+    """QP backend: piqp's dense solver called directly, or ``qpsolvers.solve_qp(solver=piqp)``."""
+
+    def __post_init__(self) -> None:
+        if self.damping_bias <= 0.0:
+            raise ConfigError("damping_bias", f"must be > 0, got {self.damping_bias}")
+        if self.damping_error_gain < 0.0:
+            raise ConfigError("damping_error_gain", f"must be >= 0, got {self.damping_error_gain}")
+
+
+@dataclass
+class RobotConfig:
+    """Everything robot-specific, loaded from the robot's TOML file."""
+
+    name: str
+    """Robot name."""
+    urdf: Path
+    """URDF path, relative to the TOML file."""
+    base_frame: str
+    """Frame (fixed to the universe) in which targets and task poses are expressed."""
+    joint_sets: dict[str, list[str]]
+    """Joint set name -> joint names (e.g. ``left_arm``, ``head``, ``torso_yaw``)."""
+    tasks: dict[str, TaskConfig]
+    """Task name -> task."""
+    neutral: dict[str, float] = field(default_factory=dict)
+    """Neutral posture, joint name -> position [rad]; joints not listed are at 0."""
+    hands: dict[str, HandConfig] = field(default_factory=dict)
+    """Hand name (``left``, ``right``) -> hand frames."""
+    grasp_types: list[str] = field(default_factory=lambda: ["power", "pinch"])
+    """Grasp types the hands support."""
+    velocity_limit_scale: float = 1.0
+    """Fraction of the URDF velocity limits the IK may use."""
+    package_dirs: list[Path] = field(default_factory=list)
+    """Extra mesh search directories, relative to the TOML file (the URDF's folder is added)."""
+    collision: CollisionConfig = field(default_factory=CollisionConfig)
+    ik: IkConfig = field(default_factory=IkConfig)
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.velocity_limit_scale <= 1.0:
+            raise ConfigError(
+                "velocity_limit_scale", f"must be in (0, 1], got {self.velocity_limit_scale}"
+            )
+        valid_sets = ", ".join(sorted(self.joint_sets))
+        for name, task in self.tasks.items():
+            if task.joint_set not in self.joint_sets:
+                raise ConfigError(
+                    f"tasks.{name}.joint_set",
+                    f"unknown joint set {task.joint_set!r}; valid choices: {valid_sets}",
+                )
+        valid_tasks = ", ".join(sorted(self.tasks))
+        for name, hand in self.hands.items():
+            if hand.task and hand.task not in self.tasks:
+                raise ConfigError(
+                    f"hands.{name}.task",
+                    f"unknown task {hand.task!r}; valid choices: {valid_tasks}",
+                )
+
+    @property
+    def trackers(self) -> dict[str, list[str]]:
+        """Tracker name -> names of the tasks whose target is that tracker's pose."""
+        out: dict[str, list[str]] = {}
+        for name, task in self.tasks.items():
+            if task.tracker:
+                out.setdefault(task.tracker, []).append(name)
+        return out
+
+
+@dataclass
+class RobotModel:
+    """A loaded robot: its config and the Pinocchio kinematic, collision and visual models.
+
+    ``data`` and ``collision_data`` are convenience buffers for single-threaded users; the IK
+    keeps its own.
+    """
+
+    config: RobotConfig
+    config_path: Path
+    urdf_path: Path
+    package_dirs: list[Path]
+    model: pin.Model
+    data: pin.Data
+    collision_model: pin.GeometryModel
+    collision_data: pin.GeometryData
+    visual_model: pin.GeometryModel
+    joint_names: list[str]
+    """Actuated joints, in ``q`` / ``v`` order."""
+    q_neutral: np.ndarray
+    """Neutral posture [rad]."""
+    q_lower: np.ndarray
+    """Lower position limits [rad]."""
+    q_upper: np.ndarray
+    """Upper position limits [rad]."""
+    v_max: np.ndarray
+    """Velocity limits [rad/s], URDF limits times ``velocity_limit_scale``."""
+    base_placement: pin.SE3
+    """Pose of the base frame in Pinocchio's world (``world_T_base``)."""
+    collision_pairs: list[tuple[str, str]] = field(default_factory=list)
+    """Checked pairs as geometry names, in the order of ``collision_model.collisionPairs``."""
+
+    @property
+    def nv(self) -> int:
+        """Number of actuated joints."""
+        return int(self.model.nv)
+
+    def frame_id(self, name: str, key: str = "frame") -> int:
+        """Frame index of ``name``; raises :class:`ConfigError` naming ``key`` if unknown."""
+        if not self.model.existFrame(name):
+            valid = ", ".join(f.name for f in self.model.frames)
+            raise ConfigError(key, f"unknown frame {name!r}; valid choices: {valid}")
+        return int(self.model.getFrameId(name))
+
+    def joint_set_dofs(self, name: str) -> np.ndarray:
+        """Velocity indices of the joints of joint set ``name``."""
+        if name not in self.config.joint_sets:
+            valid = ", ".join(sorted(self.config.joint_sets))
+            raise ConfigError("joint_set", f"unknown joint set {name!r}; valid choices: {valid}")
+        index = {n: i for i, n in enumerate(self.joint_names)}
+        return np.array([index[j] for j in self.config.joint_sets[name]], dtype=np.intp)
+
+    def q_from_dict(self, positions: dict[str, float]) -> np.ndarray:
+        """Neutral posture with the given joints (name -> [rad]) replaced."""
+        q = self.q_neutral.copy()
+        index = {n: i for i, n in enumerate(self.joint_names)}
+        for name, value in positions.items():
+            if name not in index:
+                raise ConfigError(name, f"unknown joint; valid choices: {', '.join(index)}")
+            q[index[name]] = value
+        return q
+
+
+def builtin_robot_config(name: str = "astro") -> Path:
+    """Path of the TOML config of a robot shipped with the package (``common/robots/<name>``)."""
+    path = _ROBOTS_DIR / name / f"{name}.toml"
+    if not path.is_file():
+        valid = sorted(p.name for p in _ROBOTS_DIR.iterdir() if (p / f"{p.name}.toml").is_file())
+        raise ConfigError("robot", f"unknown built-in robot {name!r}; valid choices: {valid}")
+    return path
+
+
+def load_robot(config_path: str | Path) -> RobotModel:
+    """Load a robot from its TOML config: parse, build the models, check every name.
+
+    Raises:
+        ConfigError: naming the dotted key of any bad value (unknown joint, frame, joint set,
+            link, task type...) with the valid choices, or a pair in contact at the neutral
+            posture.
+    """
+    config_path = Path(config_path).resolve()
+    config = load_toml(RobotConfig, config_path)
+    try:
+        return _build(config, config_path)
+    except ConfigError as exc:
+        raise ConfigError(exc.key, exc.reason, str(config_path)) from None
+
+
+def _build(config: RobotConfig, config_path: Path) -> RobotModel:
+    root = config_path.parent
+    urdf_path = (root / config.urdf).resolve()
+    if not urdf_path.is_file():
+        raise ConfigError("urdf", f"URDF file not found: {urdf_path}")
+    package_dirs = [urdf_path.parent] + [(root / p).resolve() for p in config.package_dirs]
+    dirs = [str(p) for p in package_dirs]
+    model = pin.buildModelFromUrdf(str(urdf_path))
+    collision_model = pin.buildGeomFromUrdf(model, str(urdf_path), pin.COLLISION, package_dirs=dirs)
+    visual_model = pin.buildGeomFromUrdf(model, str(urdf_path), pin.VISUAL, package_dirs=dirs)
+
+    for j in range(1, model.njoints):
+        if model.joints[j].nq != 1 or model.joints[j].nv != 1:
+            raise ConfigError(
+                "urdf",
+                f"joint {model.names[j]!r} has nq={model.joints[j].nq}, nv={model.joints[j].nv};"
+                " only 1-DoF joints (revolute, prismatic) are supported",
+            )
+    joint_names = [model.names[j] for j in range(1, model.njoints)]
+    valid_joints = ", ".join(joint_names)
+
+    base_id = _frame_id(model, config.base_frame, "base_frame")
+    if model.frames[base_id].parentJoint != 0:
+        raise ConfigError(
+            "base_frame", f"frame {config.base_frame!r} must be fixed to the universe (pedestal)"
+        )
+    data = model.createData()
+    pin.framesForwardKinematics(model, data, pin.neutral(model))
+    base_placement = pin.SE3(data.oMf[base_id])
+
+    q_lower = np.array(model.lowerPositionLimit, dtype=float)
+    q_upper = np.array(model.upperPositionLimit, dtype=float)
+    v_max = np.array(model.velocityLimit, dtype=float) * config.velocity_limit_scale
+    for i, name in enumerate(joint_names):
+        if not q_lower[i] <= q_upper[i]:
+            raise ConfigError("urdf", f"joint {name!r} has lower limit above upper limit")
+        if not v_max[i] > 0.0:
+            raise ConfigError("urdf", f"joint {name!r} has no positive velocity limit")
+
+    q_neutral = np.zeros(model.nq)
+    for name, value in config.neutral.items():
+        if name not in joint_names:
+            raise ConfigError(f"neutral.{name}", f"unknown joint; valid choices: {valid_joints}")
+        i = joint_names.index(name)
+        if not q_lower[i] <= value <= q_upper[i]:
+            raise ConfigError(
+                f"neutral.{name}", f"{value} outside the limits [{q_lower[i]}, {q_upper[i]}]"
+            )
+        q_neutral[i] = value
+    for i, name in enumerate(joint_names):
+        if name not in config.neutral and not q_lower[i] <= 0.0 <= q_upper[i]:
+            raise ConfigError(f"neutral.{name}", "required: 0 is outside the joint limits")
+
+    for set_name, members in config.joint_sets.items():
+        if not members:
+            raise ConfigError(f"joint_sets.{set_name}", "a joint set needs at least one joint")
+        for k, joint in enumerate(members):
+            if joint not in joint_names:
+                raise ConfigError(
+                    f"joint_sets.{set_name}[{k}]",
+                    f"unknown joint {joint!r}; valid choices: {valid_joints}",
+                )
+        if len(set(members)) != len(members):
+            raise ConfigError(f"joint_sets.{set_name}", "a joint is listed twice")
+    for name, task in config.tasks.items():
+        if task.frame:
+            _frame_id(model, task.frame, f"tasks.{name}.frame")
+    for name, hand in config.hands.items():
+        _frame_id(model, hand.palm_frame, f"hands.{name}.palm_frame")
+        _frame_id(model, hand.tool_frame, f"hands.{name}.tool_frame")
+
+    if config.collision.cylinders_as_capsules:
+        for obj in collision_model.geometryObjects:
+            if isinstance(obj.geometry, coal.Cylinder):
+                obj.geometry = coal.Capsule(obj.geometry.radius, 2.0 * obj.geometry.halfLength)
+    pairs = _checked_pairs(model, collision_model, config.collision.ignore)
+    for a, b in pairs:
+        collision_model.addCollisionPair(pin.CollisionPair(a, b))
+    collision_data = pin.GeometryData(collision_model)
+    names = [
+        (collision_model.geometryObjects[a].name, collision_model.geometryObjects[b].name)
+        for a, b in pairs
+    ]
+
+    if pairs:
+        pin.computeDistances(model, data, collision_model, collision_data, q_neutral)
+        for (a, b), res in zip(names, collision_data.distanceResults, strict=True):
+            if res.min_distance <= 0.0:
+                raise ConfigError(
+                    "collision.ignore",
+                    f"pair ({a}, {b}) is in contact at the neutral posture "
+                    f"(signed distance {res.min_distance:.4f} m); add it to the ignore list "
+                    "or change the neutral posture",
+                )
+    return RobotModel(
+        config=config,
+        config_path=config_path,
+        urdf_path=urdf_path,
+        package_dirs=package_dirs,
+        model=model,
+        data=data,
+        collision_model=collision_model,
+        collision_data=collision_data,
+        visual_model=visual_model,
+        joint_names=joint_names,
+        q_neutral=q_neutral,
+        q_lower=q_lower,
+        q_upper=q_upper,
+        v_max=v_max,
+        base_placement=base_placement,
+        collision_pairs=names,
+    )
+
+
+def _frame_id(model: pin.Model, name: str, key: str) -> int:
+    if not model.existFrame(name):
+        valid = ", ".join(f.name for f in model.frames if f.name != "universe")
+        raise ConfigError(key, f"unknown frame {name!r}; valid choices: {valid}")
+    return int(model.getFrameId(name))
+
+
+def _checked_pairs(
+    model: pin.Model, geom_model: pin.GeometryModel, ignore: list[tuple[str, str]]
+) -> list[tuple[int, int]]:
+    """Geometry index pairs to check: all pairs minus same-body, adjacent and ignored ones."""
+    objects = list(geom_model.geometryObjects)
+    link_of = [model.frames[o.parentFrame].name for o in objects]
+    known = sorted(set(link_of) | {o.name for o in objects})
+    ignored: set[frozenset[str]] = set()
+    for k, (a, b) in enumerate(ignore):
+        for side, name in enumerate((a, b)):
+            if name not in known:
+                raise ConfigError(
+                    f"collision.ignore[{k}][{side}]",
+                    f"unknown link or geometry {name!r}; valid choices: {', '.join(known)}",
+                )
+        ignored.add(frozenset((a, b)))
+    with_geometry = {o.parentJoint for o in objects}
+
+    def geometry_ancestor(joint: int) -> int | None:
+        j = model.parents[joint] if joint > 0 else None
+        while j is not None:
+            if j in with_geometry:
+                return int(j)
+            j = model.parents[j] if j > 0 else None
+        return None
+
+    pairs = []
+    for a in range(len(objects)):
+        for b in range(a + 1, len(objects)):
+            ja, jb = objects[a].parentJoint, objects[b].parentJoint
+            if ja == jb or geometry_ancestor(ja) == jb or geometry_ancestor(jb) == ja:
+                continue
+            names_a = {link_of[a], objects[a].name}
+            names_b = {link_of[b], objects[b].name}
+            if any(frozenset((x, y)) in ignored for x in names_a for y in names_b):
+                continue
+            pairs.append((a, b))
+    return pairs
