@@ -1,0 +1,26 @@
+"""Differential IK for teleoperation: selected task Jacobians, relaxed-barrier self-collision
+avoidance, joint limits as bounds, one dense QP per control step (see ``docs/ik.md``).
+
+Modules, one job each:
+    * :mod:`.tasks`: task types (pose, orientation, position_axis, yaw, posture) + registry.
+    * :mod:`.barriers`: relaxed log barrier and the self-collision barrier on signed distances.
+    * :mod:`.limits`: joint position and velocity limits as velocity bounds.
+    * :mod:`.solver`: :class:`TeleopIk`, which assembles the QP, solves it and integrates.
+"""
+
+from astro_teleop.services.ik_server.ik.barriers import SelfCollisionBarrier, relaxed_barrier
+from astro_teleop.services.ik_server.ik.limits import velocity_bounds
+from astro_teleop.services.ik_server.ik.solver import IkStep, TeleopIk, solve_box_qp
+from astro_teleop.services.ik_server.ik.tasks import TASK_TYPES, Task, make_task
+
+__all__ = [
+    "TASK_TYPES",
+    "IkStep",
+    "SelfCollisionBarrier",
+    "Task",
+    "TeleopIk",
+    "make_task",
+    "relaxed_barrier",
+    "solve_box_qp",
+    "velocity_bounds",
+]
