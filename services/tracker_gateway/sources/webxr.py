@@ -1,0 +1,593 @@
+"""The WebXR tracker source: standalone headsets (Meta Quest, Pico, Apple Vision Pro) stream
+their poses from a web page the gateway serves.
+
+One port serves both the page (HTTP(S) ``GET /`` -> ``services/tracker_gateway/webxr/``) and
+the WebSocket (``/ws``). The page enters an immersive session and sends one ``pose`` frame per
+XR animation frame (the headset's display rate); the protocol is in ``webxr_protocol.py`` and
+``docs/webxr.md``. Poses are converted from WebXR's y-up frame to the z-up VR world frame
+(``webxr_frames.py``).
+
+Session ownership: the first page that says ``hello`` owns the session. Another page is
+refused with a message naming the owner, unless it explicitly asks for a takeover (and the
+config allows it): the takeover is logged as a warning, the old page is told ``taken_over`` and
+closed, and ``status()["takeovers"]`` counts it. Never a silent takeover.
+
+Bad frames: frames over ``max_frame_bytes`` or failing validation are answered with an
+``error`` frame, counted by code in ``status()["rejected"]``, and the connection stays open.
+Only frames over ``hard_max_frame_bytes`` (a DoS guard) close the connection (code 1009).
+
+WebXR has no waist tracker: ``torso_yaw_source`` chooses what drives torso yaw: ``hold`` (no
+waist pose, the gateway holds the torso) or ``headset_yaw_filtered`` (a waist pose synthesised
+from the headset's heading through a low-pass filter, see :class:`HeadYawFilter`).
+
+The in-headset status: the gateway calls :meth:`WebXRSource.set_status` with a JSON-able dict
+(``enabled``, ``engaged_sets``, ``grasps``/``grasp_type``, ``latency_ms``, ``calibrated``,
+``message``...); it is pushed to the page on change (at most ``status_max_rate_hz``) and every
+``1 / status_rate_hz`` [s].
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import dataclasses
+import http
+import json
+import logging
+import mimetypes
+import ssl
+import threading
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from websockets.asyncio.server import Server, ServerConnection, serve
+from websockets.datastructures import Headers
+from websockets.exceptions import ConnectionClosed
+from websockets.http11 import Request, Response
+
+from astro_teleop.common.config import ConfigError
+from astro_teleop.common.messages import now_ns
+from astro_teleop.common.runtime import RateMeter
+from astro_teleop.services.tracker_gateway.sources.base import (
+    RawTrackerSample,
+    TrackerSource,
+    TrackerSourceError,
+    register_source,
+)
+from astro_teleop.services.tracker_gateway.sources.webxr_frames import HeadYawFilter
+from astro_teleop.services.tracker_gateway.sources.webxr_protocol import (
+    GAMEPAD_LAYOUTS,
+    Hello,
+    Ping,
+    PoseFrame,
+    ProtocolError,
+    controller_input_from_gamepad,
+    layout_for_profiles,
+    parse_frame,
+    poses_to_zup,
+    reply,
+)
+
+log = logging.getLogger("astro_teleop.tracker_gateway.webxr")
+_ws_log = logging.getLogger("astro_teleop.tracker_gateway.webxr.websockets")
+_ws_log.setLevel(logging.WARNING)  # websockets logs every static file served at INFO
+
+PAGE_DIR = Path(__file__).resolve().parent.parent / "webxr"
+"""The operator page: ``index.html`` and its JS modules (no build step, nothing remote)."""
+WS_PATH = "/ws"
+CLOSE_REFUSED = 4001
+CLOSE_TAKEN_OVER = 4002
+CLOSE_NO_HELLO = 4003
+
+DEFAULT_PROFILE_LAYOUTS = {
+    "meta-quest-touch-plus": "quest_touch",
+    "meta-quest-touch-pro": "quest_touch",
+    "oculus-touch-v3": "quest_touch",
+    "oculus-touch-v2": "quest_touch",
+    "oculus-touch": "quest_touch",
+    "pico-4": "quest_touch",
+    "pico-neo3": "quest_touch",
+}
+
+
+@dataclass
+class WebXRConfig:
+    """``[source.options]`` of the ``webxr`` source.
+
+    Attributes:
+        host: interface to listen on (``0.0.0.0``: every interface; ``127.0.0.1`` for a
+            USB-tethered headset with ``adb reverse``).
+        port: TCP port of the page and the WebSocket (0: any free port, for tests).
+        certfile: PEM server certificate (chain) for HTTPS; None serves plain HTTP, which
+            browsers only treat as secure (WebXR-capable) on ``localhost``/``127.0.0.1``.
+        keyfile: PEM private key of ``certfile``.
+        max_frame_bytes: larger frames are rejected with an error reply [bytes].
+        hard_max_frame_bytes: larger frames close the connection (DoS guard) [bytes].
+        hello_timeout_s: a connection that has not said ``hello`` by then is closed [s].
+        allow_takeover: a second page may take the session over if it explicitly asks.
+        torso_yaw_source: ``hold`` (no waist pose) or ``headset_yaw_filtered``.
+        torso_yaw_time_constant_s: time constant of the headset-yaw low-pass filter [s].
+        waist_below_head_m: height of the synthesised waist below the headset [m].
+        status_rate_hz: status push to the page when nothing changes [Hz].
+        status_max_rate_hz: at most this many status pushes per second on change [Hz].
+        default_layout: controller layout for profiles not in ``profile_layouts``.
+        profile_layouts: WebXR input profile id -> controller layout name.
+        page_dir: folder served as the page (None: the built-in page).
+    """
+
+    host: str = "0.0.0.0"
+    port: int = 8443
+    certfile: Path | None = None
+    keyfile: Path | None = None
+    max_frame_bytes: int = 16384
+    hard_max_frame_bytes: int = 1 << 20
+    hello_timeout_s: float = 5.0
+    allow_takeover: bool = True
+    torso_yaw_source: Literal["hold", "headset_yaw_filtered"] = "hold"
+    torso_yaw_time_constant_s: float = 1.0
+    waist_below_head_m: float = 0.6
+    status_rate_hz: float = 4.0
+    status_max_rate_hz: float = 30.0
+    default_layout: str = "quest_touch"
+    profile_layouts: dict[str, str] = field(default_factory=lambda: dict(DEFAULT_PROFILE_LAYOUTS))
+    page_dir: Path | None = None
+
+    def __post_init__(self) -> None:
+        valid = ", ".join(sorted(GAMEPAD_LAYOUTS))
+        for key, layout in [("default_layout", self.default_layout)] + [
+            (f"profile_layouts.{k}", v) for k, v in self.profile_layouts.items()
+        ]:
+            if layout not in GAMEPAD_LAYOUTS:
+                raise ConfigError(key, f"unknown layout {layout!r}; valid layouts: {valid}")
+        if (self.certfile is None) != (self.keyfile is None):
+            raise ConfigError("certfile", "give both certfile and keyfile, or neither (plain HTTP)")
+        if not 0 < self.max_frame_bytes <= self.hard_max_frame_bytes:
+            raise ConfigError("max_frame_bytes", "must be > 0 and <= hard_max_frame_bytes")
+        for name in ("hello_timeout_s", "status_rate_hz", "status_max_rate_hz"):
+            if getattr(self, name) <= 0:
+                raise ConfigError(name, "must be > 0")
+        if self.torso_yaw_time_constant_s < 0:
+            raise ConfigError("torso_yaw_time_constant_s", "must be >= 0 [s]")
+
+
+@dataclass
+class _Owner:
+    conn: ServerConnection
+    peer: str
+    client: str
+    session: str
+    since_ns: int
+    last_seq: int = -1
+
+
+class WebXRSource(TrackerSource):
+    """Serves the WebXR page and turns the owner page's frames into :class:`RawTrackerSample`."""
+
+    def __init__(self, config: WebXRConfig) -> None:
+        self.config = config
+        self._cond = threading.Condition()
+        self._latest: RawTrackerSample | None = None
+        self._read_seq = -1
+        self._seq = 0
+        self._thread: threading.Thread | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._stop: asyncio.Event | None = None
+        self._status_changed: asyncio.Event | None = None
+        self._ready = threading.Event()
+        self._startup_error: BaseException | None = None
+        self._port = 0
+        self._owner: _Owner | None = None
+        self._gateway_status: dict[str, Any] = {}
+        self._yaw_filter = HeadYawFilter(
+            config.torso_yaw_time_constant_s, config.waist_below_head_m
+        )
+        self._rate = RateMeter()
+        self._stats_lock = threading.Lock()
+        self.rejected: dict[str, int] = {}
+        self.refused = 0
+        self.takeovers = 0
+        self.frames = 0
+        self.superseded = 0
+        self.last_error = ""
+        self.last_rtt_ms: float | None = None
+
+    # ------------------------------------------------------------------ TrackerSource
+
+    @property
+    def port(self) -> int:
+        """The TCP port actually bound (useful with ``port = 0``)."""
+        return self._port
+
+    @property
+    def url(self) -> str:
+        scheme = "https" if self.config.certfile else "http"
+        host = (
+            "localhost" if self.config.host in ("0.0.0.0", "127.0.0.1", "::") else self.config.host
+        )
+        return f"{scheme}://{host}:{self._port}/"
+
+    def open(self) -> None:
+        if self._thread is not None:
+            return
+        ssl_ctx = self._ssl_context()
+        page_dir = (self.config.page_dir or PAGE_DIR).resolve()
+        if not (page_dir / "index.html").is_file():
+            raise TrackerSourceError(f"webxr: no index.html in page_dir {page_dir}")
+        self._page_dir = page_dir
+        self._ready.clear()
+        self._thread = threading.Thread(
+            target=self._run, args=(ssl_ctx,), name="webxr-server", daemon=True
+        )
+        self._thread.start()
+        self._ready.wait(10.0)
+        if self._startup_error is not None or not self._ready.is_set():
+            err = self._startup_error
+            self.close()
+            raise TrackerSourceError(
+                f"webxr: cannot listen on {self.config.host}:{self.config.port}: {err}"
+            ) from err
+        log.info("WebXR page at %s (WebSocket %s)", self.url, WS_PATH)
+
+    def read(self, timeout_s: float) -> RawTrackerSample | None:
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while self._latest is None or self._latest.seq <= self._read_seq:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0 or not self._cond.wait(remaining):
+                    return None
+            self._read_seq = self._latest.seq
+            return self._latest
+
+    def close(self) -> None:
+        loop, stop, thread = self._loop, self._stop, self._thread
+        if loop is not None and stop is not None and not loop.is_closed():
+            try:
+                loop.call_soon_threadsafe(stop.set)
+            except RuntimeError:  # the loop closed between the check and the call
+                log.debug("webxr loop already closed")
+        if thread is not None:
+            thread.join(5.0)
+            if thread.is_alive():
+                log.warning("webxr server thread did not stop within 5 s")
+        self._thread = None
+        self._loop = None
+
+    def status(self) -> dict[str, Any]:
+        owner = self._owner
+        with self._stats_lock:
+            return {
+                "url": self.url,
+                "connected": owner is not None,
+                "owner": owner.peer if owner else "",
+                "client": owner.client if owner else "",
+                "session": owner.session if owner else "",
+                "frames": self.frames,
+                "rate_hz": round(self._rate.hz, 2),
+                "rtt_ms": self.last_rtt_ms,
+                "rejected": dict(self.rejected),
+                "refused": self.refused,
+                "takeovers": self.takeovers,
+                "superseded": self.superseded,
+                "last_error": self.last_error,
+            }
+
+    def set_status(self, status: dict[str, Any]) -> None:
+        """The gateway's state for the in-headset display; pushed to the page (thread-safe).
+
+        ``status`` must be JSON-able (dataclasses are converted); raises ValueError otherwise.
+        """
+        plain = _jsonable(status)
+        try:
+            json.dumps(plain, allow_nan=False)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"webxr set_status: not JSON-able: {exc}") from None
+        if plain == self._gateway_status:
+            return
+        self._gateway_status = plain
+        loop, changed = self._loop, self._status_changed
+        if loop is not None and changed is not None and not loop.is_closed():
+            loop.call_soon_threadsafe(changed.set)
+
+    # ------------------------------------------------------------------ server
+
+    def _ssl_context(self) -> ssl.SSLContext | None:
+        cfg = self.config
+        if cfg.certfile is None or cfg.keyfile is None:
+            return None
+        for name, path in (("certfile", cfg.certfile), ("keyfile", cfg.keyfile)):
+            if not Path(path).is_file():
+                raise TrackerSourceError(
+                    f"webxr: {name} {path} not found; generate one with "
+                    "`astro-teleop certs --out <dir> --ip <station address>` (docs/webxr.md)"
+                )
+        ctx = ssl.create_default_context(ssl.Purpose.CLIENT_AUTH)
+        try:
+            ctx.load_cert_chain(str(cfg.certfile), str(cfg.keyfile))
+        except (ssl.SSLError, OSError) as exc:
+            raise TrackerSourceError(
+                f"webxr: cannot load {cfg.certfile} / {cfg.keyfile}: {exc}"
+            ) from exc
+        return ctx
+
+    def _run(self, ssl_ctx: ssl.SSLContext | None) -> None:
+        try:
+            asyncio.run(self._serve(ssl_ctx))
+        except Exception as exc:  # reported to open(); the thread must not die silently
+            log.exception("webxr server stopped")
+            self._startup_error = exc
+            self._ready.set()
+
+    async def _serve(self, ssl_ctx: ssl.SSLContext | None) -> None:
+        self._loop = asyncio.get_running_loop()
+        self._stop = asyncio.Event()
+        self._status_changed = asyncio.Event()
+        try:
+            server: Server = await serve(
+                self._handle,
+                self.config.host,
+                self.config.port,
+                ssl=ssl_ctx,
+                process_request=self._process_request,
+                max_size=self.config.hard_max_frame_bytes,
+                compression=None,
+                ping_interval=5.0,
+                ping_timeout=10.0,
+                close_timeout=1.0,
+                server_header=None,
+                logger=_ws_log,
+            )
+        except OSError as exc:
+            self._startup_error = exc
+            self._ready.set()
+            return
+        async with server:
+            self._port = next(iter(server.sockets)).getsockname()[1]
+            self._ready.set()
+            pusher = asyncio.create_task(self._push_status_loop())
+            await self._stop.wait()
+            pusher.cancel()
+            owner = self._owner
+            if owner is not None:
+                await owner.conn.close(1001, "gateway shutting down")
+
+    def _process_request(self, conn: ServerConnection, request: Request) -> Response | None:
+        path = request.path.split("?", 1)[0]
+        is_upgrade = "websocket" in request.headers.get("Upgrade", "").lower()
+        if is_upgrade:
+            if path != WS_PATH:
+                return conn.respond(http.HTTPStatus.NOT_FOUND, f"WebSocket is at {WS_PATH}\n")
+            origin = request.headers.get("Origin")
+            host = request.headers.get("Host", "")
+            if origin is not None and origin.split("://", 1)[-1] != host:
+                log.warning("refused cross-origin WebSocket from %s (host %s)", origin, host)
+                return conn.respond(http.HTTPStatus.FORBIDDEN, "cross-origin WebSocket refused\n")
+            return None
+        return self._static(path)
+
+    def _static(self, path: str) -> Response:
+        rel = "index.html" if path in ("", "/") else path.lstrip("/")
+        target = (self._page_dir / rel).resolve()
+        if not target.is_relative_to(self._page_dir) or not target.is_file():
+            return _response(http.HTTPStatus.NOT_FOUND, b"not found\n", "text/plain")
+        ctype = {".js": "text/javascript", ".mjs": "text/javascript"}.get(target.suffix)
+        ctype = ctype or mimetypes.guess_type(target.name)[0] or "application/octet-stream"
+        if ctype.startswith("text/"):
+            ctype += "; charset=utf-8"
+        return _response(http.HTTPStatus.OK, target.read_bytes(), ctype)
+
+    async def _handle(self, conn: ServerConnection) -> None:
+        peer = _peer(conn)
+        try:
+            first = await asyncio.wait_for(conn.recv(), self.config.hello_timeout_s)
+        except TimeoutError:
+            await conn.close(CLOSE_NO_HELLO, "no hello")
+            return
+        except ConnectionClosed:
+            return
+        try:
+            hello = parse_frame(first, self.config.max_frame_bytes)
+            if not isinstance(hello, Hello):
+                raise ProtocolError("invalid", "the first frame must be a hello")
+        except ProtocolError as exc:
+            self._count(exc)
+            await _send(conn, reply("error", code=exc.code, detail=exc.detail, count=1))
+            await conn.close(CLOSE_NO_HELLO, "first frame must be a valid hello")
+            return
+        owner: _Owner | None = None
+        try:
+            owner = await self._claim(conn, peer, hello)
+            if owner is not None:
+                await self._serve_owner(owner)
+        finally:
+            if owner is not None and self._owner is owner:
+                self._owner = None
+                self._yaw_filter.reset()
+                log.info("WebXR page %s disconnected (session %s)", peer, owner.session)
+
+    async def _claim(self, conn: ServerConnection, peer: str, hello: Hello) -> _Owner | None:
+        current = self._owner
+        took_over_from = ""
+        if current is not None:
+            if not (hello.takeover and self.config.allow_takeover):
+                with self._stats_lock:
+                    self.refused += 1
+                since = time.strftime("%H:%M:%S", time.localtime(current.since_ns / 1e9))
+                how = (
+                    "reconnect with takeover to replace it"
+                    if self.config.allow_takeover
+                    else "takeover is disabled in the gateway config"
+                )
+                reason = (
+                    f"another operator page ({current.peer}) owns the session since {since}; {how}"
+                )
+                log.warning("refused WebXR page %s: %s", peer, reason)
+                await _send(conn, reply("refused", reason=reason, owner=current.peer))
+                await conn.close(CLOSE_REFUSED, "session owned by another page")
+                return None
+            took_over_from = current.peer
+            log.warning(
+                "WebXR page %s TAKES OVER the session from %s (explicit takeover request)",
+                peer,
+                current.peer,
+            )
+            with self._stats_lock:
+                self.takeovers += 1
+        owner = _Owner(conn, peer, hello.client, uuid.uuid4().hex[:8], now_ns())
+        self._owner = owner  # before any await: no third page can slip in between
+        self._yaw_filter.reset()
+        if current is not None:
+            await _send(current.conn, reply("taken_over", by=peer))
+            await current.conn.close(CLOSE_TAKEN_OVER, "session taken over by another page")
+        log.info("WebXR page %s (%s) owns session %s", peer, hello.client, owner.session)
+        await _send(
+            conn,
+            reply(
+                "welcome",
+                session=owner.session,
+                server_ns=now_ns(),
+                max_frame_bytes=self.config.max_frame_bytes,
+                took_over_from=took_over_from,
+                torso_yaw_source=self.config.torso_yaw_source,
+            ),
+        )
+        await _send(conn, self._status_frame())
+        return owner
+
+    async def _serve_owner(self, owner: _Owner) -> None:
+        conn = owner.conn
+        last_error_reply = 0.0
+        suppressed = 0
+        async for message in conn:
+            received_ns = now_ns()
+            try:
+                frame = parse_frame(message, self.config.max_frame_bytes)
+                if isinstance(frame, PoseFrame):
+                    if frame.seq <= owner.last_seq:
+                        raise ProtocolError(
+                            "out_of_order", f"seq {frame.seq} after {owner.last_seq}"
+                        )
+                    owner.last_seq = frame.seq
+                    self._publish(frame, received_ns)
+                elif isinstance(frame, Ping):
+                    await _send(
+                        conn, reply("pong", id=frame.id, t_ms=frame.t_ms, server_ns=now_ns())
+                    )
+                else:
+                    raise ProtocolError("invalid", "hello was already received")
+            except ProtocolError as exc:
+                self._count(exc)
+                now = time.monotonic()
+                if now - last_error_reply >= 0.1:  # at most 10 error replies a second
+                    await _send(
+                        conn,
+                        reply("error", code=exc.code, detail=exc.detail, count=suppressed + 1),
+                    )
+                    last_error_reply, suppressed = now, 0
+                else:
+                    suppressed += 1
+
+    def _publish(self, frame: PoseFrame, received_ns: int) -> None:
+        sensed_ns = received_ns - frame.age_ns()
+        poses = poses_to_zup(frame)
+        if self.config.torso_yaw_source == "headset_yaw_filtered" and "head" in poses:
+            waist = self._yaw_filter.update(poses["head"], sensed_ns * 1e-9)
+            if waist is not None:
+                poses["waist"] = waist
+        controllers = {
+            side: controller_input_from_gamepad(
+                side,
+                pad,
+                layout_for_profiles(
+                    pad.profiles, self.config.profile_layouts, self.config.default_layout
+                ),
+            )
+            for side, pad in frame.inputs.items()
+        }
+        with self._stats_lock:
+            self.frames += 1
+            self.last_rtt_ms = frame.rtt_ms
+        self._rate.tick()
+        with self._cond:
+            if self._latest is not None and self._latest.seq > self._read_seq:
+                self.superseded += 1
+            self._seq += 1
+            self._latest = RawTrackerSample(
+                sensed_ns=sensed_ns, poses=poses, controllers=controllers, seq=self._seq
+            )
+            self._cond.notify_all()
+
+    def _count(self, exc: ProtocolError) -> None:
+        with self._stats_lock:
+            self.rejected[exc.code] = self.rejected.get(exc.code, 0) + 1
+            self.last_error = str(exc)
+        log.debug("rejected WebXR frame: %s", exc)
+
+    def _status_frame(self) -> str:
+        return reply(
+            "status",
+            gateway=self._gateway_status,
+            source={
+                "frames": self.frames,
+                "rate_hz": round(self._rate.hz, 1),
+                "rejected": sum(self.rejected.values()),
+                "takeovers": self.takeovers,
+            },
+        )
+
+    async def _push_status_loop(self) -> None:
+        if self._status_changed is None:
+            return
+        period_s = 1.0 / self.config.status_rate_hz
+        min_gap_s = 1.0 / self.config.status_max_rate_hz
+        while True:
+            with contextlib.suppress(TimeoutError):  # the periodic push
+                await asyncio.wait_for(self._status_changed.wait(), period_s)
+            self._status_changed.clear()
+            owner = self._owner
+            if owner is not None:
+                await _send(owner.conn, self._status_frame())
+            await asyncio.sleep(min_gap_s)
+
+
+def _response(status: http.HTTPStatus, body: bytes, content_type: str) -> Response:
+    headers = Headers(
+        [
+            ("Content-Type", content_type),
+            ("Content-Length", str(len(body))),
+            ("Cache-Control", "no-store"),
+            ("X-Content-Type-Options", "nosniff"),
+        ]
+    )
+    return Response(status.value, status.phrase, headers, body)
+
+
+async def _send(conn: ServerConnection, text: str) -> None:
+    try:
+        await conn.send(text)
+    except ConnectionClosed:
+        log.debug("send to a closed WebXR connection dropped")
+
+
+def _peer(conn: ServerConnection) -> str:
+    addr = conn.remote_address
+    return f"{addr[0]}:{addr[1]}" if isinstance(addr, tuple) else str(addr)
+
+
+def _jsonable(obj: Any) -> Any:
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return _jsonable(dataclasses.asdict(obj))
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_jsonable(v) for v in obj]
+    if hasattr(obj, "tolist"):
+        return obj.tolist()
+    return obj
+
+
+@register_source("webxr", WebXRConfig)
+def make_webxr_source(config: WebXRConfig) -> TrackerSource:
+    return WebXRSource(config)

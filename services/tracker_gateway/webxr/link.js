@@ -1,0 +1,101 @@
+// The page's side of the WebSocket protocol v1 (see webxr_protocol.py / docs/webxr.md).
+// One Link per page: connects to /ws on the page's own origin, says hello, answers status,
+// measures the round trip with pings, and reconnects unless it was refused or taken over.
+
+export const PROTOCOL_VERSION = 1;
+const CLIENT = "astro-teleop-webxr/1";
+const PING_PERIOD_MS = 500;
+const MAX_BUFFERED_BYTES = 65536; // skip a pose frame rather than queue stale ones
+
+export class Link {
+  constructor(onChange) {
+    this.onChange = onChange;
+    this.ws = null;
+    this.state = {
+      connected: false, session: "", refused: "", takenOverBy: "", lastError: "",
+      errors: 0, rttMs: null, status: null, sent: 0, skipped: 0,
+    };
+    this.seq = 0;
+    this.pingId = 0;
+    this.pingTimer = null;
+    this.takeover = false;
+  }
+
+  url() {
+    const scheme = location.protocol === "https:" ? "wss:" : "ws:";
+    return `${scheme}//${location.host}/ws`;
+  }
+
+  connect(takeover = false) {
+    this.takeover = takeover;
+    this.state.refused = "";
+    this.state.takenOverBy = "";
+    const ws = new WebSocket(this.url());
+    this.ws = ws;
+    ws.onopen = () => {
+      ws.send(JSON.stringify({
+        v: PROTOCOL_VERSION, type: "hello", client: CLIENT, takeover,
+        user_agent: navigator.userAgent.slice(0, 512),
+      }));
+    };
+    ws.onmessage = (ev) => this.onMessage(ev.data);
+    ws.onclose = (ev) => {
+      if (this.ws !== ws) return;
+      this.state.connected = false;
+      clearInterval(this.pingTimer);
+      this.onChange();
+      const final = this.state.refused || this.state.takenOverBy;
+      if (!final) setTimeout(() => this.connect(false), 1000);
+      else this.state.lastError = `closed (${ev.code})`;
+    };
+  }
+
+  onMessage(text) {
+    let msg;
+    try { msg = JSON.parse(text); } catch (e) { this.state.lastError = `bad frame: ${e}`; return; }
+    switch (msg.type) {
+      case "welcome":
+        this.state.connected = true;
+        this.state.session = msg.session;
+        this.seq = 0;
+        clearInterval(this.pingTimer);
+        this.pingTimer = setInterval(() => this.ping(), PING_PERIOD_MS);
+        this.ping();
+        break;
+      case "status": this.state.status = msg; break;
+      case "pong": this.state.rttMs = performance.now() - msg.t_ms; break;
+      case "refused": this.state.refused = msg.reason; break;
+      case "taken_over": this.state.takenOverBy = msg.by; break;
+      case "error":
+        this.state.errors += msg.count;
+        this.state.lastError = `${msg.code}: ${msg.detail}`;
+        break;
+      default: this.state.lastError = `unknown frame type ${msg.type}`;
+    }
+    this.onChange();
+  }
+
+  ping() {
+    this.sendJson({ v: PROTOCOL_VERSION, type: "ping", id: this.pingId++, t_ms: performance.now() });
+  }
+
+  sendJson(obj) {
+    if (!this.ws || this.ws.readyState !== WebSocket.OPEN) return false;
+    this.ws.send(JSON.stringify(obj));
+    return true;
+  }
+
+  // One XR frame: timeMs is the XRFrame's DOMHighResTimeStamp; poses and inputs as in
+  // the protocol (WebXR local-floor space, y up).
+  sendPoses(timeMs, poses, inputs) {
+    if (!this.state.connected) return;
+    if (this.ws.bufferedAmount > MAX_BUFFERED_BYTES) { this.state.skipped++; return; }
+    const origin = performance.timeOrigin;
+    const ok = this.sendJson({
+      v: PROTOCOL_VERSION, type: "pose", seq: this.seq++,
+      t_ms: origin + timeMs, sent_ms: origin + performance.now(),
+      rtt_ms: this.state.rttMs, poses, inputs,
+    });
+    if (ok) this.state.sent++;
+  }
+}

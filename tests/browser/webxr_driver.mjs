@@ -1,0 +1,126 @@
+// Remote control of an emulated Meta Quest 3 running the operator page in headless Chromium.
+//
+//   node webxr_driver.mjs <page url>
+//
+// Launches Debian's /usr/bin/chromium through playwright-core (never `playwright install`),
+// injects Meta's WebXR emulator (iwer) before the page's own scripts and forces it over
+// Chromium's native navigator.xr, opens the page, presses "Enter VR" (a real click) and waits
+// until the page is in the immersive session and welcomed by the gateway. The page itself
+// contains no emulator code.
+//
+// Then it reads commands, one JSON object per stdin line, and answers each with one JSON line
+// on stdout ({"ok": true, ...} or {"ok": false, "error": ...}):
+//   {"cmd": "pose", "device": "head"|"left"|"right", "p": [x,y,z], "q": [x,y,z,w]}  (WebXR frame)
+//   {"cmd": "button", "side": "left"|"right", "id": "trigger"|"squeeze"|"a-button"|..., "value": 0..1}
+//   {"cmd": "axes", "side": ..., "id": "thumbstick", "x": -1..1, "y": -1..1}
+//   {"cmd": "wait_status", "key": "message", "equals": <value>, "timeout_ms": 5000}
+//   {"cmd": "grip_offsets"}   -> the emulated controllers' grip-from-target-ray matrices
+//   {"cmd": "report"}         -> frame counts, fps, last status, HUD lines
+//   {"cmd": "quit"}
+import { createInterface } from "node:readline";
+import { fileURLToPath } from "node:url";
+import path from "node:path";
+import { chromium } from "playwright-core";
+
+const here = path.dirname(fileURLToPath(import.meta.url));
+const IWER = path.join(here, "node_modules", "iwer", "build", "iwer.min.js");
+const url = process.argv[2];
+if (!url) {
+  console.error("usage: node webxr_driver.mjs <page url>");
+  process.exit(2);
+}
+
+const out = (obj) => process.stdout.write(JSON.stringify(obj) + "\n");
+
+const browser = await chromium.launch({
+  executablePath: process.env.CHROMIUM || "/usr/bin/chromium",
+  headless: true,
+  args: [
+    "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+    "--disable-background-networking", "--disable-component-update", "--disable-sync",
+    "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+  ],
+});
+let exitCode = 0;
+try {
+  const context = await browser.newContext({ ignoreHTTPSErrors: false });
+  const page = await context.newPage();
+  page.on("console", (m) => console.error(`[page ${m.type()}] ${m.text()}`));
+  page.on("pageerror", (e) => console.error(`[page error] ${e}`));
+  await page.addInitScript({ path: IWER });
+  await page.addInitScript(() => {
+    const device = new IWER.XRDevice(IWER.metaQuest3);
+    device.installRuntime({ forceInstall: true });
+    window.__iwer = device;
+  });
+  const t0 = Date.now();
+  await page.goto(url);
+  await page.waitForSelector("#enter:not([disabled])", { timeout: 10000 });
+  await page.click("#enter");
+  await page.waitForFunction(
+    () => window.astroTeleop.session && window.astroTeleop.link.state.connected &&
+      window.astroTeleop.xrFrames > 2,
+    null, { timeout: 10000 });
+  out({ ok: true, ready: true, startup_ms: Date.now() - t0,
+        ref_space: await page.evaluate(() => window.astroTeleop.refSpaceType) });
+
+  const handlers = {
+    pose: (c) => page.evaluate(({ device, p, q }) => {
+      const d = device === "head" ? window.__iwer : window.__iwer.controllers[device];
+      d.position.set(p[0], p[1], p[2]);
+      d.quaternion.set(q[0], q[1], q[2], q[3]);
+      return {};
+    }, c),
+    button: (c) => page.evaluate(({ side, id, value }) => {
+      window.__iwer.controllers[side].updateButtonValue(id, value);
+      return {};
+    }, c),
+    axes: (c) => page.evaluate(({ side, id, x, y }) => {
+      window.__iwer.controllers[side].updateAxes(id, x, y);
+      return {};
+    }, c),
+    wait_status: async (c) => {
+      const t = Date.now();
+      await page.waitForFunction(({ key, equals }) => {
+        const s = window.astroTeleop.link.state.status;
+        return !!s && JSON.stringify(s.gateway[key]) === JSON.stringify(equals);
+      }, c, { timeout: c.timeout_ms || 5000 });
+      return { waited_ms: Date.now() - t };
+    },
+    grip_offsets: () => page.evaluate(() => ({
+      left: Array.from(IWER.metaQuestTouchPlus.layout.left.gripOffsetMatrix),
+      right: Array.from(IWER.metaQuestTouchPlus.layout.right.gripOffsetMatrix),
+    })),
+    report: () => page.evaluate(() => {
+      const a = window.astroTeleop;
+      const s = a.link.state;
+      return {
+        xr_frames: a.xrFrames, sent: s.sent, skipped: s.skipped, fps: a.fps,
+        connected: s.connected, session: s.session, errors: s.errors, last_error: s.lastError,
+        rtt_ms: s.rttMs, status: s.status, hud: a.hud ? a.hud.lines : [],
+        dom_status: document.getElementById("status").textContent,
+      };
+    }),
+  };
+
+  const rl = createInterface({ input: process.stdin });
+  for await (const line of rl) {
+    if (!line.trim()) continue;
+    let cmd;
+    try { cmd = JSON.parse(line); } catch (e) { out({ ok: false, error: `bad json: ${e}` }); continue; }
+    if (cmd.cmd === "quit") { out({ ok: true }); break; }
+    const h = handlers[cmd.cmd];
+    if (!h) { out({ ok: false, error: `unknown cmd ${cmd.cmd}` }); continue; }
+    try {
+      out({ ok: true, ...(await h(cmd)) });
+    } catch (e) {
+      out({ ok: false, error: String(e) });
+    }
+  }
+} catch (e) {
+  out({ ok: false, error: String(e && e.stack ? e.stack : e) });
+  exitCode = 1;
+} finally {
+  await browser.close();
+}
+process.exit(exitCode);
