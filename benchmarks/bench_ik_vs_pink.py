@@ -1,0 +1,201 @@
+"""Benchmark: astro-teleop's TeleopIk against pink on the same scripted teleop problem.
+
+Same robot (the 17-DoF Astro model, all checked collision pairs of capsules and spheres),
+same tasks (both hands 6-D, head orientation, torso lean and yaw), same scripted target
+trajectory, same control period, each IK in closed loop on its own configuration. The script
+drives the left hand through the torso, the right hand into the head, both hands across the
+chest (swapped) and turns head and torso, so the self-collision barriers matter.
+
+pink (pin-pink, benchmark-only dependency) is configured as closely as it allows: FrameTasks
+for the hands, an orientation-only FrameTask for the head, a FrameTask on the head frame with
+position cost on x only (lean) and one on the torso with orientation cost on z only (yaw),
+a small PostureTask (regularisation), ConfigurationLimit, VelocityLimit and a
+SelfCollisionBarrier over all checked pairs, solver piqp. Differences pink cannot express:
+its tasks move all joints (no per-task joint sets), its costs are in the frame's local axes,
+its barrier is a CBF inequality rather than a cost.
+
+Run:  python benchmarks/bench_ik_vs_pink.py [--steps 1500] [--dt 0.004]
+Prints per-step median and p99 [ms] for both, their ratio, and the minimum signed distance
+[m] each reached over the run (evaluated on the same checked pairs).
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import math
+import time
+
+import numpy as np
+import pinocchio as pin
+
+from astro_teleop.common.robot_model import RobotModel, builtin_robot_config, load_robot
+from astro_teleop.services.ik_server.ik import TeleopIk
+
+
+def _smooth(t: float) -> float:
+    """Smoothstep 0 -> 1 on [0, 1]."""
+    t = min(max(t, 0.0), 1.0)
+    return t * t * (3.0 - 2.0 * t)
+
+
+def scripted_targets(start: dict[str, pin.SE3], t_s: float, period_s: float) -> dict[str, pin.SE3]:
+    """Targets (base frame) at time ``t_s`` of a script that repeats every ``period_s``.
+
+    Phases (fractions of the period): 0-0.25 left hand through the torso, 0.25-0.5 right
+    hand into the head, 0.5-0.75 hands swapped across the chest, 0.75-1 back home; head and
+    torso turn and lean all along.
+    """
+    u = (t_s % period_s) / period_s
+    left = pin.SE3(start["left_hand"])
+    right = pin.SE3(start["right_hand"])
+    pl, pr = start["left_hand"].translation.copy(), start["right_hand"].translation.copy()
+    torso_target = np.array([-0.05, -0.05, 0.65])
+    head_target = np.array([0.05, 0.0, 0.95])
+    if u < 0.25:
+        a = _smooth(u / 0.125)
+        left.translation = (1 - a) * pl + a * torso_target
+    elif u < 0.5:
+        a = _smooth((u - 0.25) / 0.125)
+        right.translation = (1 - a) * pr + a * head_target
+    elif u < 0.75:
+        a = _smooth((u - 0.5) / 0.125)
+        swap_l, swap_r = pl.copy(), pr.copy()
+        swap_l[1], swap_r[1] = pr[1], pl[1]
+        left.translation = (1 - a) * pl + a * swap_l
+        right.translation = (1 - a) * pr + a * swap_r
+    phase = 2.0 * math.pi * u
+    head = pin.SE3(start["head"])
+    head.rotation = (
+        pin.rpy.rpyToMatrix(0.2 * math.sin(2 * phase), 0.3 * math.sin(phase), 0.6 * math.sin(phase))
+        @ head.rotation
+    )
+    lean = pin.SE3(start["torso_pitch"])
+    lean.translation = lean.translation + np.array([0.08 * math.sin(phase), 0.0, 0.0])
+    yaw = pin.SE3(start["torso_yaw"])
+    yaw.rotation = pin.rpy.rpyToMatrix(0.0, 0.0, 0.5 * math.sin(phase)) @ yaw.rotation
+    return {
+        "left_hand": left,
+        "right_hand": right,
+        "head": head,
+        "torso_pitch": lean,
+        "torso_yaw": yaw,
+    }
+
+
+def run_teleop_ik(robot: RobotModel, steps: int, dt_s: float, period_s: float) -> dict:
+    """Closed-loop run of TeleopIk; per-step times [s] and min signed distance [m]."""
+    ik = TeleopIk(robot, dt_s=dt_s)
+    q = robot.q_neutral.copy()
+    start = ik.task_poses(q)
+    times, min_d = [], math.inf
+    for k in range(steps):
+        targets = scripted_targets(start, k * dt_s, period_s)
+        t0 = time.perf_counter()
+        out = ik.step(q, targets)
+        times.append(time.perf_counter() - t0)
+        q = out.q_next
+        min_d = min(min_d, float(ik.pair_distances(q).min()))
+    return {"times": np.array(times), "min_distance_m": min_d, "failures": ik.failures}
+
+
+def run_pink(robot: RobotModel, steps: int, dt_s: float, period_s: float) -> dict:
+    """Closed-loop run of pink on the same problem; per-step times [s] and min distance [m]."""
+    import pink
+    from pink.barriers import SelfCollisionBarrier
+    from pink.limits import ConfigurationLimit, VelocityLimit
+    from pink.tasks import FrameTask, PostureTask
+
+    cfg = robot.config
+    model = robot.model
+    geom_model = robot.collision_model
+    geom_data = pin.GeometryData(geom_model)
+    q = robot.q_neutral.copy()
+    configuration = pink.Configuration(
+        model, model.createData(), q, collision_model=geom_model, collision_data=geom_data
+    )
+    ik = TeleopIk(robot, dt_s=dt_s)  # only for the shared targets and distance metric
+    start = ik.task_poses(q)
+    base = robot.base_placement
+
+    def frame_task(name: str, position_cost: object, orientation_cost: object) -> FrameTask:
+        task_cfg = cfg.tasks[name]
+        return FrameTask(
+            task_cfg.frame,
+            position_cost=position_cost,
+            orientation_cost=orientation_cost,
+            gain=min(1.0, task_cfg.gain_per_s * dt_s),
+        )
+
+    hands = {
+        name: frame_task(
+            name,
+            math.sqrt(cfg.tasks[name].weight),
+            math.sqrt(cfg.tasks[name].weight * cfg.tasks[name].orientation_weight),
+        )
+        for name in ("left_hand", "right_hand")
+    }
+    head = frame_task("head", 0.0, math.sqrt(cfg.tasks["head"].weight))
+    lean = frame_task("torso_pitch", [math.sqrt(cfg.tasks["torso_pitch"].weight), 0.0, 0.0], 0.0)
+    yaw = frame_task("torso_yaw", 0.0, [0.0, 0.0, math.sqrt(cfg.tasks["torso_yaw"].weight)])
+    posture = PostureTask(cost=1e-3)
+    posture.set_target(robot.q_neutral)
+    tasks = {**hands, "head": head, "torso_pitch": lean, "torso_yaw": yaw}
+    barrier = SelfCollisionBarrier(n_collision_pairs=len(geom_model.collisionPairs), d_min=0.0)
+    limits = [ConfigurationLimit(model), VelocityLimit(model, robot.v_max)]
+    times, min_d = [], math.inf
+    for k in range(steps):
+        targets = scripted_targets(start, k * dt_s, period_s)
+        t0 = time.perf_counter()
+        configuration.update(q)
+        for name, task in tasks.items():
+            task.set_target(base * targets[name])
+        velocity = pink.solve_ik(
+            configuration,
+            [*tasks.values(), posture],
+            dt_s,
+            solver="piqp",
+            limits=limits,
+            barriers=[barrier],
+            safety_break=False,
+        )
+        q = pin.integrate(model, q, velocity * dt_s)
+        times.append(time.perf_counter() - t0)
+        min_d = min(min_d, float(ik.pair_distances(q).min()))
+    return {"times": np.array(times), "min_distance_m": min_d, "failures": 0}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=1500, help="control steps per IK")
+    parser.add_argument("--dt", type=float, default=0.004, help="control period [s]")
+    parser.add_argument("--period", type=float, default=6.0, help="script period [s]")
+    args = parser.parse_args()
+    robot = load_robot(builtin_robot_config("astro"))
+    print(
+        f"robot {robot.config.name}: {robot.nv} DoF, {len(robot.collision_pairs)} collision "
+        f"pairs, {len(robot.config.tasks)} tasks, {args.steps} steps at dt = {args.dt * 1e3:g} ms"
+    )
+    gc.disable()
+    try:
+        ours = run_teleop_ik(robot, args.steps, args.dt, args.period)
+        theirs = run_pink(robot, args.steps, args.dt, args.period)
+    finally:
+        gc.enable()
+    rows = []
+    for name, res in (("astro-teleop TeleopIk", ours), ("pink 4.4", theirs)):
+        t_ms = res["times"] * 1e3
+        rows.append((name, np.median(t_ms), np.percentile(t_ms, 99), res["min_distance_m"]))
+        print(
+            f"{name:22s} median {np.median(t_ms):6.3f} ms   p99 {np.percentile(t_ms, 99):6.3f} ms"
+            f"   min signed distance {res['min_distance_m'] * 1e3:7.2f} mm"
+            f"   failures {res['failures']}"
+        )
+    print(
+        f"ratio pink/ours: median {rows[1][1] / rows[0][1]:.1f}x,"
+        f" p99 {rows[1][2] / rows[0][2]:.1f}x"
+    )
+
+
+if __name__ == "__main__":
+    main()
