@@ -24,7 +24,8 @@ def source_config(name: str, options: Mapping[str, Any]) -> Any:
     ``source.options.<key>``)."""
     if name not in KNOWN_SOURCES:
         raise ConfigError(
-            "source.type", f"unknown tracker source {name!r}; valid choices: {', '.join(KNOWN_SOURCES)}"
+            "source.type",
+            f"unknown tracker source {name!r}; valid choices: {', '.join(KNOWN_SOURCES)}",
         )
     if name not in SOURCES:
         importlib.import_module(f"{__name__}.{name}")

@@ -1,0 +1,283 @@
+"""The tracker gateway: a tracker source in, calibrated :class:`TrackerFrame` s out.
+
+Per sample (at the source's rate, 90 Hz for the scripted source): record it (optional), map the
+controllers' inputs through the layout table to operator actions, run calibration when asked,
+map the four tracker poses into the robot base frame (calibration, motion scaling, workspace
+clamp) and publish on ``keys.trackers``. Diagnostics at ``diagnostics_hz`` on
+``keys.diagnostics("gateway")``; liveliness token ``keys.alive("gateway")`` while running.
+
+Timestamps: ``header.origin_ns`` and every ``TrackerPose.sensed_ns`` = the sample's
+``sensed_ns`` (when the VR runtime sampled it); ``header.stamp_ns`` = when the frame was sent.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+from astro_teleop.common.config import ConfigError
+from astro_teleop.common.messages import Diagnostics, SequenceCounter, TrackerFrame, now_ns
+from astro_teleop.common.runtime import LatencyStats, Publisher, RateMeter
+from astro_teleop.common.zenoh_session import open_session
+from astro_teleop.services.tracker_gateway.calibration import (
+    Calibration,
+    CalibrationError,
+    compute_calibration,
+    default_calibration_path,
+    load_calibration,
+    save_calibration,
+)
+from astro_teleop.services.tracker_gateway.config import GatewayConfig
+from astro_teleop.services.tracker_gateway.input_mapping import (
+    InputMapper,
+    Layout,
+    layout_names,
+    load_layouts,
+)
+from astro_teleop.services.tracker_gateway.motion import PoseMapper
+from astro_teleop.services.tracker_gateway.operator import OperatorLogic
+from astro_teleop.services.tracker_gateway.recording import TrackerRecorder
+from astro_teleop.services.tracker_gateway.robot_neutral import (
+    RobotNeutral,
+    astro_fallback,
+    load_robot_neutral,
+)
+from astro_teleop.services.tracker_gateway.sources import create_source
+from astro_teleop.services.tracker_gateway.sources.base import RawTrackerSample, TrackerSource
+from astro_teleop.services.tracker_gateway.sources.scripted import (
+    ScriptedMotion,
+    ScriptedSourceConfig,
+)
+
+log = logging.getLogger("astro_teleop.gateway")
+
+
+def robot_neutral_for(config: GatewayConfig) -> RobotNeutral:
+    """The robot's neutral poses: FK of the robot model, or the built-in Astro numbers."""
+    cal = config.calibration
+    if cal.use_robot_model:
+        return load_robot_neutral(cal.robot_config, cal.base_height_m)
+    return astro_fallback(cal.base_height_m)
+
+
+def default_mapping(robot: RobotNeutral) -> Calibration:
+    """The mapping used before any calibration: a 1.75 m operator standing at the VR origin
+    facing +x, in the neutral pose (``calibrated = False``)."""
+    neutral = ScriptedMotion(ScriptedSourceConfig(motion=False)).sample_at(0.0)
+    return compute_calibration(neutral, robot, calibrated=False)
+
+
+class TrackerGateway:
+    """The gateway service. ``process(sample)`` is the pure per-sample step; ``run(stop)`` adds
+    the source, Zenoh and diagnostics.
+
+    Args:
+        config: the gateway config.
+        source: a source to use instead of building ``config.source`` (tests inject one).
+        robot: neutral poses to use instead of loading the robot model.
+    """
+
+    def __init__(
+        self,
+        config: GatewayConfig,
+        source: TrackerSource | None = None,
+        robot: RobotNeutral | None = None,
+    ) -> None:
+        self.config = config
+        self.keys = config.network.keys()
+        self.robot = robot if robot is not None else robot_neutral_for(config)
+        self.layouts: dict[str, Layout] = load_layouts(config.input.layouts_file or None)
+        if config.input.layout and config.input.layout not in self.layouts:
+            raise ConfigError(
+                "input.layout",
+                f"unknown layout {config.input.layout!r}; "
+                f"valid choices: {layout_names(self.layouts)}",
+            )
+        grasp_types = config.input.grasp_types or self.robot.grasp_types
+        self.logic = OperatorLogic(grasp_types, config.input.selected_sets)
+        self.mapper = PoseMapper(config.scaling, config.workspace)
+        self._input_mappers: dict[str, InputMapper] = {}
+        self.calibration_path = (
+            Path(config.calibration.file).expanduser()
+            if config.calibration.file
+            else default_calibration_path(self.robot.robot)
+        )
+        self.calibration = default_mapping(self.robot)
+        if config.calibration.load_on_start and self.calibration_path.is_file():
+            try:
+                self.calibration = load_calibration(self.calibration_path, self.robot.robot)
+                log.info("loaded calibration %s", self.calibration_path)
+            except ConfigError as exc:
+                log.warning("ignoring stored calibration: %s", exc)
+        self.source = source
+        self.seq = SequenceCounter(f"gateway/{config.network.instance}")
+        self.counters: dict[str, int] = {
+            "samples": 0,
+            "frames": 0,
+            "read_timeouts": 0,
+            "calibrations": 0,
+            "calibration_failures": 0,
+            "calibration_save_failures": 0,
+            "unknown_layout": 0,
+            "recorded": 0,
+        }
+        self.latency = LatencyStats()
+        self.rate = RateMeter()
+        self.last_frame: TrackerFrame | None = None
+        self.ready = threading.Event()
+        self._last_sample_ns = 0
+
+    # ------------------------------------------------------------------ per sample
+
+    def _input_mapper(self, sample: RawTrackerSample) -> InputMapper | None:
+        name = self.config.input.layout
+        if not name:
+            for side in ("left", "right"):
+                c = sample.controllers.get(side)
+                if c is not None:
+                    name = c.layout
+                    break
+        if not name:
+            return None
+        mapper = self._input_mappers.get(name)
+        if mapper is None:
+            layout = self.layouts.get(name)
+            if layout is None:
+                self.counters["unknown_layout"] += 1
+                return None
+            mapper = InputMapper(layout, self.config.input.debounce_s)
+            self._input_mappers[name] = mapper
+        return mapper
+
+    def calibrate(self, sample: RawTrackerSample) -> bool:
+        """Calibrate from ``sample`` (the operator in the neutral pose); store it if configured."""
+        try:
+            cal = compute_calibration(sample, self.robot)
+        except CalibrationError as exc:
+            self.counters["calibration_failures"] += 1
+            log.warning("calibration failed: %s", exc)
+            return False
+        self.calibration = cal
+        self.counters["calibrations"] += 1
+        log.info(
+            "calibrated: heading %.1f deg, height scale %.3f, width scale %.3f, arm scale %.3f",
+            cal.heading_rad * 57.29577951308232,
+            cal.height_scale,
+            cal.shoulder_width_scale,
+            cal.arm_length_scale,
+        )
+        if self.config.calibration.save:
+            try:
+                save_calibration(cal, self.calibration_path)
+            except OSError as exc:
+                self.counters["calibration_save_failures"] += 1
+                log.warning("could not store calibration in %s: %s", self.calibration_path, exc)
+        return True
+
+    def process(self, sample: RawTrackerSample) -> TrackerFrame:
+        """One sample -> one tracker frame (inputs, calibration, mapping); no I/O but storing a
+        new calibration."""
+        self.counters["samples"] += 1
+        mapper = self._input_mapper(sample)
+        if mapper is not None:
+            actions = mapper.update(sample.controllers, sample.sensed_ns * 1e-9)
+            if self.logic.update(actions):
+                self.calibrate(sample)
+        else:
+            self.logic.enabled = False
+        trackers = self.mapper.map_sample(self.calibration, sample)
+        return TrackerFrame(
+            header=self.seq.next(origin_ns=sample.sensed_ns),
+            trackers=trackers,
+            controllers=[
+                sample.controllers[s] for s in ("left", "right") if s in sample.controllers
+            ],
+            operator=self.logic.state(self.calibration.calibrated),
+        )
+
+    # ------------------------------------------------------------------ service
+
+    def diagnostics(self, seq: SequenceCounter) -> Diagnostics:
+        counters = dict(self.counters)
+        counters["workspace_clamps"] = self.mapper.clamped
+        counters["invalid_poses"] = self.mapper.invalid
+        values: dict[str, float] = {
+            "calibrated": float(self.calibration.calibrated),
+            "enabled": float(self.logic.enabled),
+            "engaged_sets": float(len(self.logic.engaged_sets)),
+            "height_scale": self.calibration.height_scale,
+        }
+        status_src: dict[str, Any] = self.source.status() if self.source is not None else {}
+        for k, v in status_src.items():
+            if isinstance(v, bool | int | float) and not isinstance(v, str):
+                values[f"source_{k}"] = float(v)
+        age_s = (now_ns() - self._last_sample_ns) * 1e-9 if self._last_sample_ns else -1.0
+        values["sample_age_s"] = age_s
+        state = "no samples" if age_s < 0 or age_s > 0.5 else "streaming"
+        status = (
+            f"{self.config.source.type}: {state}, "
+            f"{'calibrated' if self.calibration.calibrated else 'NOT calibrated'}, "
+            f"{'enabled' if self.logic.enabled else 'disabled'}"
+        )
+        return Diagnostics(
+            header=seq.next(),
+            service="gateway",
+            rate_hz=self.rate.hz,
+            latencies=self.latency.summary(),
+            counters=counters,
+            values=values,
+            status=status,
+        )
+
+    def run(self, stop: threading.Event) -> None:
+        """Run until ``stop`` is set (returns within ``source.read_timeout_s``)."""
+        cfg = self.config
+        if self.source is None:
+            self.source = create_source(cfg.source.type, cfg.source.options)
+        source = self.source
+        diag_seq = SequenceCounter(self.seq.source)
+        diag_period_s = 1.0 / cfg.diagnostics_hz
+        with open_session(cfg.zenoh) as session:
+            token = session.liveliness().declare_token(self.keys.alive("gateway"))
+            pub = Publisher(session, self.keys.trackers)
+            pub_diag = Publisher(session, self.keys.diagnostics("gateway"), express=False)
+            recorder = TrackerRecorder(cfg.record, cfg.source.type) if cfg.record else None
+            try:
+                with source:
+                    log.info(
+                        "gateway: source %s, publishing on %s", cfg.source.type, self.keys.trackers
+                    )
+                    self.ready.set()
+                    next_diag = time.perf_counter()
+                    while not stop.is_set():
+                        sample = source.read(cfg.source.read_timeout_s)
+                        if sample is not None:
+                            self._last_sample_ns = now_ns()
+                            if recorder is not None:
+                                recorder.write(sample)
+                                self.counters["recorded"] += 1
+                            frame = self.process(sample)
+                            pub.put(frame)
+                            self.latency.add_ns(
+                                "sensed->sent", frame.header.origin_ns, frame.header.stamp_ns
+                            )
+                            self.counters["frames"] += 1
+                            self.rate.tick()
+                            self.last_frame = frame
+                        else:
+                            self.counters["read_timeouts"] += 1
+                        if time.perf_counter() >= next_diag:
+                            pub_diag.put(self.diagnostics(diag_seq))
+                            next_diag += diag_period_s
+                            if next_diag < time.perf_counter():
+                                next_diag = time.perf_counter() + diag_period_s
+            finally:
+                if recorder is not None:
+                    recorder.close()
+                pub.undeclare()
+                pub_diag.undeclare()
+                token.undeclare()
+        log.info("gateway stopped after %d frames", self.counters["frames"])
