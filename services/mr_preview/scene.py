@@ -68,6 +68,8 @@ class RobotPoser:
             for j in range(1, self.model.njoints)
             if self.model.joints[j].nq == 1
         }
+        base = robot.base_placement.homogeneous
+        self._base_inv = None if np.array_equal(base, np.eye(4)) else np.linalg.inv(base)
         self.q = np.asarray(robot.q_neutral, dtype=float).copy()
         self.update(self.q)
 
@@ -96,15 +98,23 @@ class RobotPoser:
         )
 
     def visual_placements(self) -> np.ndarray:
-        return np.array([M.homogeneous for M in self.visual_data.oMg]).reshape(-1, 4, 4)
+        """Pose of each visual geometry in the base frame, ``(G, 4, 4)``."""
+        return self._in_base(self.visual_data.oMg)
 
     def collision_placements(self) -> np.ndarray:
-        return np.array([M.homogeneous for M in self.collision_data.oMg]).reshape(-1, 4, 4)
+        """Pose of each collision geometry in the base frame, ``(G, 4, 4)``."""
+        return self._in_base(self.collision_data.oMg)
+
+    def _in_base(self, oMg: pin.StdVec_SE3) -> np.ndarray:
+        T = np.array([M.homogeneous for M in oMg]).reshape(-1, 4, 4)
+        return T if self._base_inv is None else self._base_inv @ T
 
     def frame_pose(self, frame: str) -> pin.SE3:
+        """Pose of a robot frame in the base frame."""
         if not self.model.existFrame(frame):
             raise KeyError(f"robot has no frame {frame!r}")
-        return self.data.oMf[self.model.getFrameId(frame)]
+        M = self.data.oMf[self.model.getFrameId(frame)]
+        return M if self._base_inv is None else self.robot.base_placement.actInv(M)
 
 
 @dataclass
