@@ -35,32 +35,44 @@ import pinocchio as pin
 
 from astro_teleop.common.robot_model import RobotModel
 
+_I1 = np.array([1, 2, 0])
+_I2 = np.array([2, 0, 1])
+
 
 def relaxed_barrier(
     h: np.ndarray, mu: float, activation_m: float, delta_m: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Value ``B(h)`` [cost], slope ``B'(h)`` [cost/m] and curvature ``B''(h)`` [cost/m^2].
 
-    Vectorised over ``h`` [m]; see the module docstring for the formula.
+    Vectorised over ``h`` [m]; see the module docstring for the formula. With
+    ``x = max(h, delta)`` and ``dh = h - x = min(h - delta, 0)``, the relaxed branch is the
+    Taylor expansion at ``x`` in ``dh``, so one expression covers both branches.
     """
     h = np.asarray(h, dtype=float)
-    d_a, delta = activation_m, delta_m
-    x = np.maximum(h, delta)
-    r = x / d_a
+    d_a = activation_m
+    x = np.maximum(h, delta_m)
+    inv_x = 1.0 / x
+    r = x * (1.0 / d_a)
+    dh = h - x
+    slope_x = (-mu / (d_a * d_a)) * (d_a - x) ** 2 * inv_x
+    curv = mu * (inv_x * inv_x - 1.0 / (d_a * d_a))
     value = mu * (-np.log(r) + 2.0 * (r - 1.0) - 0.5 * (r * r - 1.0))
-    slope = -mu * (d_a - x) ** 2 / (x * d_a * d_a)
-    curv = mu * (1.0 / (x * x) - 1.0 / (d_a * d_a))
-    below = h < delta
-    if np.any(below):
-        dh = h - delta
-        value = np.where(below, value + slope * dh + 0.5 * curv * dh * dh, value)
-        slope = np.where(below, slope + curv * dh, slope)
-    far = h >= d_a
-    return (
-        np.where(far, 0.0, value),
-        np.where(far, 0.0, slope),
-        np.where(far, 0.0, curv),
-    )
+    value += dh * (slope_x + 0.5 * curv * dh)
+    slope = slope_x + curv * dh
+    near = h < d_a
+    return value * near, slope * near, curv * near
+
+
+def barrier_slope_curvature(
+    h: np.ndarray, mu: float, activation_m: float, delta_m: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(B'(h), B''(h))`` for distances already below the activation distance (QP hot path)."""
+    d_a = activation_m
+    x = np.maximum(h, delta_m)
+    inv_x = 1.0 / x
+    curv = mu * (inv_x * inv_x - 1.0 / (d_a * d_a))
+    slope = (-mu / (d_a * d_a)) * (d_a - x) ** 2 * inv_x + curv * (h - x)
+    return slope, curv
 
 
 class SelfCollisionBarrier:
@@ -117,21 +129,24 @@ class SelfCollisionBarrier:
 
         Requires :meth:`distances` and ``pin.computeJointJacobians`` for the same ``q``.
         """
-        k = len(pairs)
-        N = np.empty((k, 3))
-        P1 = np.empty((k, 3))
-        P2 = np.empty((k, 3))
-        for row, i in enumerate(pairs):
-            res = self.results[i]
-            N[row] = res.normal
-            P1[row] = res.getNearestPoint1()
-            P2[row] = res.getNearestPoint2()
-        Jv = data.J[:3]
-        Jw = data.J[3:]
-        A = N @ Jv
-        G2 = (A + np.cross(P2, N) @ Jw) * self.support[self.joint2[pairs]]
-        G1 = (A + np.cross(P1, N) @ Jw) * self.support[self.joint1[pairs]]
-        return G2 - G1
+        results = self.results
+        W = np.array(
+            [
+                (r.normal, r.getNearestPoint1(), r.getNearestPoint2())
+                for r in map(results.__getitem__, pairs)
+            ]
+        )
+        N = W[:, 0]
+        # p x n for both witness points at once (rows: body 1 points, then body 2 points).
+        Pts = W[:, 1:].reshape(-1, 3)
+        N2 = np.repeat(N, 2, axis=0)
+        C = Pts[:, _I1] * N2[:, _I2] - Pts[:, _I2] * N2[:, _I1]
+        J = data.J
+        A = N @ J[:3]
+        CJ = C @ J[3:]
+        return (A + CJ[1::2]) * self.support[self.joint2[pairs]] - (A + CJ[0::2]) * self.support[
+            self.joint1[pairs]
+        ]
 
     def qp_terms(
         self, data: pin.Data, h: np.ndarray
@@ -146,7 +161,7 @@ class SelfCollisionBarrier:
         if active.size == 0:
             return active, np.zeros((0, nv)), np.zeros((nv, nv)), np.zeros(nv)
         G = self.gradients(data, active)
-        _, slope, curv = relaxed_barrier(h[active], self.mu, self.activation_m, self.delta_m)
+        slope, curv = barrier_slope_curvature(h[active], self.mu, self.activation_m, self.delta_m)
         tau = self.horizon_s
         P_add = (tau * tau) * (G.T * curv) @ G
         c_add = tau * (G.T @ slope)

@@ -250,7 +250,7 @@ class TeleopIk:
         P = 2.0 * H
         c = -2.0 * g
         if active.size:
-            involved |= np.any(G != 0.0, axis=0)
+            involved |= G.any(axis=0)
             P += P_bar
             c += c_bar
         P.flat[:: nv + 1] += 2.0 * (self.damping_bias + self.damping_error_gain * energy)
@@ -260,7 +260,8 @@ class TeleopIk:
         idx = np.flatnonzero(involved)
         if idx.size:
             if idx.size < nv:
-                P_r, c_r, lb_r, ub_r = P[np.ix_(idx, idx)], c[idx], lb[idx], ub[idx]
+                P_r = P.take(idx, 0).take(idx, 1)
+                c_r, lb_r, ub_r = c[idx], lb[idx], ub[idx]
             else:
                 P_r, c_r, lb_r, ub_r = P, c, lb, ub
             x = None
