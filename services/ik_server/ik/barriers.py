@@ -111,7 +111,6 @@ class SelfCollisionBarrier:
         self.results = list(self.geom_data.distanceResults)
         for request in self.geom_data.distanceRequests:
             request.enable_signed_distance = True
-            request.enable_nearest_points = True
 
     def distances(self, data: pin.Data) -> np.ndarray:
         """Signed distance [m] of every checked pair (negative in penetration).
