@@ -1,0 +1,114 @@
+r"""Rate limiting of the setpoint sent to the driver: velocity, acceleration and position limits.
+
+The limiter keeps its own reference state ``(q, v)`` and moves it towards the latest valid
+command (or brakes it to rest when there is none) in discrete steps of ``dt``:
+
+.. math::
+
+    v_{k+1} = v_k + \mathrm{clip}(v^{des} - v_k, -a\,dt, a\,dt), \qquad
+    q_{k+1} = q_k + v_{k+1}\,dt
+
+The desired velocity is the command's feed-forward velocity plus a braking-aware correction
+towards the commanded position, ``sign(e) v_stop(|e|)``, clipped to ``±v_max`` and to the
+braking envelope of each position limit. ``v_stop(d)`` is the largest speed from which the
+discrete scheme above stops within exactly a distance ``d`` decelerating at most at ``a``: the
+stop from ``v`` moves ``v dt, (v - a dt) dt, ...`` for ``n + 1`` steps, ``n = floor(v / (a dt))``,
+so ``D(v) = dt ((n + 1) v - a dt n (n + 1) / 2)``, piecewise linear in ``v``; its inverse is
+
+.. math::
+
+    n = \lfloor m \rfloor, \quad m = \sqrt{1/4 + 2 d / (a\,dt^2)} - 1/2, \qquad
+    v_{stop}(d) = \frac{d / dt + a\,dt\,n (n + 1) / 2}{n + 1}
+
+(``m`` solves ``a dt^2 m (m + 1) / 2 = d``; for ``d < a dt^2`` this is ``d / dt``, a deadbeat
+last step). Following ``v_stop`` lands exactly on the target or limit. So a command step of
+any size, a resumed command far from the current position or a command at a limit never
+makes the reference jump: ``|v| <= v_max``, ``|dv/dt| <= a_max`` and
+``q_lower <= q <= q_upper`` hold at every step. Position limits take precedence: if the
+envelope ever demands a harder stop than ``a_max`` (only with a much longer ``dt`` than the
+previous step), the position limit wins, and ``q`` is clipped as a last guard.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from astro_teleop.services.robot_bridge.spec import RobotSpec
+
+
+def stopping_speed(distance: np.ndarray, accel: np.ndarray, dt_s: float) -> np.ndarray:
+    """Largest speed [rad/s] that stops within ``distance`` >= 0 [rad] at ``accel`` [rad/s^2].
+
+    Exact for the discrete scheme of this module with time step ``dt_s`` [s] (see above).
+    """
+    d = np.maximum(distance, 0.0)
+    step = accel * dt_s * dt_s
+    m = np.sqrt(0.25 + 2.0 * d / step) - 0.5
+    n = np.floor(m)
+    return (d / dt_s + accel * dt_s * n * (n + 1.0) / 2.0) / (n + 1.0)
+
+
+class MotionLimiter:
+    """The reference trajectory sent to the driver, limited in velocity and acceleration.
+
+    Call :meth:`reset` with the measured state before the first :meth:`step`.
+    """
+
+    def __init__(self, spec: RobotSpec) -> None:
+        self.spec = spec
+        self.q = spec.q_neutral.copy()
+        self.v = np.zeros(spec.n)
+        self.initialised = False
+
+    def reset(self, q: np.ndarray, v: np.ndarray | None = None) -> None:
+        """Start the reference at ``q`` [rad] moving at ``v`` [rad/s] (clipped into limits)."""
+        s = self.spec
+        self.q = np.clip(np.asarray(q, dtype=float), s.q_lower, s.q_upper)
+        v0 = np.zeros(s.n) if v is None else np.asarray(v, dtype=float)
+        self.v = np.clip(v0, -s.v_max, s.v_max)
+        self.initialised = True
+
+    @property
+    def at_rest(self) -> bool:
+        """True when the reference velocity is (numerically) zero."""
+        return bool(np.all(np.abs(self.v) < 1e-9))
+
+    def step(
+        self,
+        dt_s: float,
+        q_target: np.ndarray | None = None,
+        v_target: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Advance the reference by ``dt_s`` [s] towards ``q_target`` [rad], or brake to rest.
+
+        Args:
+            dt_s: time step [s], > 0.
+            q_target: commanded positions [rad], robot order; None brakes to a hold.
+            v_target: commanded feed-forward velocities [rad/s] (None: zero).
+
+        Returns:
+            Copies of the new reference ``(q [rad], v [rad/s])``.
+        """
+        if not dt_s > 0.0:
+            raise ValueError(f"dt_s must be > 0, got {dt_s}")
+        s = self.spec
+        q, v = self.q, self.v
+        if q_target is None:
+            v_des = np.zeros(s.n)
+        else:
+            e = np.asarray(q_target, dtype=float) - q
+            v_ff = np.zeros(s.n) if v_target is None else np.asarray(v_target, dtype=float)
+            v_ff = np.clip(v_ff, -s.v_max, s.v_max)
+            v_des = v_ff + np.sign(e) * stopping_speed(np.abs(e), s.a_max, dt_s)
+        v_up = stopping_speed(s.q_upper - q, s.a_max, dt_s)
+        v_down = stopping_speed(q - s.q_lower, s.a_max, dt_s)
+        v_hi = np.minimum(s.v_max, v_up)
+        v_lo = -np.minimum(s.v_max, v_down)
+        dv_max = s.a_max * dt_s
+        v_des = np.minimum(np.maximum(v_des, v_lo), v_hi)
+        v_new = v + np.minimum(np.maximum(v_des - v, -dv_max), dv_max)
+        v_new = np.minimum(np.maximum(v_new, v_lo), v_hi)
+        q_new = np.minimum(np.maximum(q + v_new * dt_s, s.q_lower), s.q_upper)
+        v_new = (q_new - q) / dt_s
+        self.q, self.v = q_new, v_new
+        return q_new.copy(), v_new.copy()

@@ -1,0 +1,90 @@
+"""What the bridge needs to know about the robot: joint names, limits and grasp types.
+
+The bridge does no kinematics, so it keeps only this small, immutable description, built from
+a loaded robot model (:func:`astro_teleop.common.robot_model.load_robot`) plus the bridge's
+acceleration limit. Tests may also build one by hand for a small made-up robot.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class RobotSpec:
+    """Joint limits of the actuated joints, in q order, and the robot's grasp types.
+
+    Attributes:
+        joint_names: actuated joint names, in the order of every array below.
+        q_lower / q_upper: position limits [rad].
+        v_max: velocity limits (symmetric) [rad/s].
+        a_max: acceleration limits (symmetric) [rad/s^2].
+        q_neutral: rest configuration, within limits [rad].
+        grasp_types: valid ``GraspIntent.grasp_type`` values; the first is the default.
+    """
+
+    joint_names: tuple[str, ...]
+    q_lower: np.ndarray
+    q_upper: np.ndarray
+    v_max: np.ndarray
+    a_max: np.ndarray
+    q_neutral: np.ndarray
+    grasp_types: tuple[str, ...] = ("power",)
+    index: dict[str, int] = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        n = len(self.joint_names)
+        if n == 0:
+            raise ValueError("a robot needs at least one actuated joint")
+        if len(set(self.joint_names)) != n:
+            raise ValueError(f"duplicate joint names in {list(self.joint_names)}")
+        for name in ("q_lower", "q_upper", "v_max", "a_max", "q_neutral"):
+            arr = np.array(getattr(self, name), dtype=float)
+            if arr.shape != (n,):
+                raise ValueError(f"{name} has shape {arr.shape}, expected ({n},)")
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"{name} must be finite, got {arr.tolist()}")
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+        if np.any(self.q_lower > self.q_upper):
+            bad = [
+                j
+                for j, lo, hi in zip(self.joint_names, self.q_lower, self.q_upper, strict=True)
+                if lo > hi
+            ]
+            raise ValueError(f"q_lower > q_upper for joints {bad}")
+        if np.any(self.v_max <= 0) or np.any(self.a_max <= 0):
+            raise ValueError("v_max and a_max must be > 0 for every joint")
+        if not self.grasp_types:
+            raise ValueError("a robot needs at least one grasp type")
+        object.__setattr__(self, "q_neutral", np.clip(self.q_neutral, self.q_lower, self.q_upper))
+        object.__setattr__(self, "index", {j: i for i, j in enumerate(self.joint_names)})
+
+    @property
+    def n(self) -> int:
+        """Number of actuated joints."""
+        return len(self.joint_names)
+
+    @classmethod
+    def from_robot_model(cls, robot: Any, accel_limit_rad_s2: float) -> RobotSpec:
+        """Build from a :class:`~astro_teleop.common.robot_model.RobotModel`.
+
+        Args:
+            robot: a loaded robot model (``joint_names``, ``q_lower``, ``q_upper``, ``v_max``,
+                ``q_neutral`` and ``config.grasp_types``).
+            accel_limit_rad_s2: acceleration limit applied to every joint [rad/s^2].
+        """
+        n = len(robot.joint_names)
+        grasp_types = tuple(getattr(robot.config, "grasp_types", None) or ("power",))
+        return cls(
+            joint_names=tuple(robot.joint_names),
+            q_lower=np.asarray(robot.q_lower, dtype=float),
+            q_upper=np.asarray(robot.q_upper, dtype=float),
+            v_max=np.asarray(robot.v_max, dtype=float),
+            a_max=np.full(n, float(accel_limit_rad_s2)),
+            q_neutral=np.asarray(robot.q_neutral, dtype=float),
+            grasp_types=grasp_types,
+        )
