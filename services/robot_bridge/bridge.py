@@ -1,0 +1,378 @@
+"""The robot bridge service: commands in, safety layer, driver, joint state out.
+
+Per loop tick (``rate_hz``, default 500 Hz)::
+
+    read driver state -> watchdog (latest valid command fresh?) -> motion limiter
+        -> driver.send_command(setpoint) -> publish JointState
+
+Inbound ``joint_command`` / ``grasp_command`` samples are decoded and validated in Zenoh's
+callback threads by an :class:`~astro_teleop.common.runtime.Inbox` with the bridge's
+:class:`~astro_teleop.services.robot_bridge.safety.CommandValidator`; rejected ones are
+counted by reason (malformed, invalid, stale, out_of_order). ``Diagnostics`` go out at
+``diagnostics_rate_hz`` with the stage latencies ``command->apply`` (command ``stamp_ns`` to
+the setpoint reaching the driver), ``receive->apply`` (arrival to the driver), ``end_to_end``
+(command ``origin_ns``, i.e. tracker sensing, to the driver) and ``tick`` (loop work).
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from astro_teleop.common.messages import (
+    BridgeMode,
+    Diagnostics,
+    GraspCommand,
+    GraspIntent,
+    GraspState,
+    JointCommand,
+    JointState,
+    SequenceCounter,
+    now_ns,
+)
+from astro_teleop.common.runtime import Inbox, LatencyStats, Publisher, RateLoop, Received
+from astro_teleop.common.zenoh_session import open_session
+from astro_teleop.services.robot_bridge.config import BridgeConfig
+from astro_teleop.services.robot_bridge.drivers import (
+    DriverCommand,
+    DriverError,
+    DriverState,
+    make_driver,
+)
+from astro_teleop.services.robot_bridge.limiter import MotionLimiter
+from astro_teleop.services.robot_bridge.safety import (
+    CommandValidator,
+    RejectionCounter,
+    Watchdog,
+)
+from astro_teleop.services.robot_bridge.spec import RobotSpec
+
+log = logging.getLogger("astro_teleop.bridge")
+
+SERVICE = "bridge"
+SWITCH_INTERVAL_S = 0.0005
+"""GIL switch interval for a bridge process [s]: Python's default (5 ms) lets a busy Zenoh
+callback thread delay a 2 ms loop by whole intervals."""
+MAX_DT_PERIODS = 10
+"""A late tick advances the setpoint by at most this many loop periods."""
+
+
+class RobotBridge:
+    """One robot's bridge. ``run(stop)`` blocks until ``stop`` is set, then brakes and holds.
+
+    Args:
+        config: the bridge config.
+        robot_model: a loaded robot model (``load_robot``) or a ready :class:`RobotSpec`.
+        session: an open Zenoh session to use; None opens one from ``config.zenoh``.
+    """
+
+    def __init__(
+        self, config: BridgeConfig, robot_model: Any, session: zenoh.Session | None = None
+    ) -> None:
+        self.config = config
+        self.spec = (
+            robot_model
+            if isinstance(robot_model, RobotSpec)
+            else RobotSpec.from_robot_model(robot_model, config.accel_limit_rad_s2)
+        )
+        self.keys = config.network.keys()
+        self._session = session
+        self.validator = CommandValidator(
+            self.spec, config.max_command_age_ms, config.position_tolerance_rad
+        )
+        self.command_drops = RejectionCounter()
+        self.grasp_drops = RejectionCounter()
+        self.commands: Inbox[JointCommand] = Inbox(
+            JointCommand, self.command_drops, validate=self.validator.joint_command
+        )
+        self.grasp_commands: Inbox[GraspCommand] = Inbox(
+            GraspCommand, self.grasp_drops, validate=self.validator.grasp_command
+        )
+        self.watchdog = Watchdog(config.watchdog_timeout_ms)
+        self.limiter = MotionLimiter(self.spec)
+        self.latency = LatencyStats()
+        self.driver = make_driver(config.driver.type, config.driver.parsed, self.spec)
+        self.header = SequenceCounter(f"{SERVICE}/{config.network.instance}")
+        self.diag_header = SequenceCounter(f"{SERVICE}/{config.network.instance}")
+        self.started = threading.Event()
+        """Set once the loop runs (subscribers declared, first state published)."""
+        self.mode: BridgeMode = "disconnected"
+        self.counters: dict[str, int] = {
+            "commands_applied": 0,
+            "driver_errors": 0,
+            "overruns": 0,
+            "watchdog_trips": 0,
+        }
+        self._state: DriverState | None = None
+        self._applied: Received[JointCommand] | None = None
+        self._applied_grasp: Received[GraspCommand] | None = None
+        self._grasps_frozen = True
+        self._command_latency_ms = -1.0
+        self._end_to_end_ms = -1.0
+        self._fault = ""
+        self._max_tracking_error_rad = 0.0
+        self._names = list(self.spec.joint_names)
+
+    # ------------------------------------------------------------------ running
+
+    def run(self, stop: threading.Event) -> None:
+        """Connect the driver, serve until ``stop`` is set, brake to rest, hold, disconnect.
+
+        Raises:
+            DriverUnavailableError: the driver cannot connect (the message says why).
+        """
+        if self._session is not None:
+            self._serve(self._session, stop)
+            return
+        with open_session(self.config.zenoh) as session:
+            self._serve(session, stop)
+
+    def _serve(self, session: zenoh.Session, stop: threading.Event) -> None:
+        with self.driver:
+            keys = self.keys
+            subs = [
+                session.declare_subscriber(keys.joint_command, self.commands.on_sample),
+                session.declare_subscriber(keys.grasp_command, self.grasp_commands.on_sample),
+            ]
+            token = session.liveliness().declare_token(keys.alive(SERVICE))
+            state_pub = Publisher(session, keys.joint_state)
+            diag_pub = Publisher(session, keys.diagnostics(SERVICE), express=False)
+            log.info(
+                "bridge up: driver %s, %d joints, %.0f Hz, watchdog %.0f ms, on %s",
+                self.driver.name,
+                self.spec.n,
+                self.config.rate_hz,
+                self.config.watchdog_timeout_ms,
+                keys.root,
+            )
+            try:
+                self._loop(stop, state_pub, diag_pub)
+                self._brake_to_rest(state_pub)
+                self.driver.hold()
+                self.mode = "disconnected"
+                self._publish_state(state_pub)
+                diag_pub.put(self.diagnostics())
+            finally:
+                for sub in subs:
+                    sub.undeclare()
+                token.undeclare()
+                state_pub.undeclare()
+                diag_pub.undeclare()
+        log.info("bridge stopped")
+
+    def _loop(self, stop: threading.Event, state_pub: Publisher, diag_pub: Publisher) -> None:
+        loop = RateLoop(self.config.rate_hz, stop)
+        self._rate = loop.rate
+        period_s = loop.period_s
+        diag_period_s = 1.0 / self.config.diagnostics_rate_hz
+        next_diag = time.perf_counter() + diag_period_s
+        wall_offset_ns = now_ns() - time.monotonic_ns()
+        last_ns = time.monotonic_ns() - int(period_s * 1e9)
+        while not stop.is_set():
+            t0 = time.perf_counter()
+            t_ns = time.monotonic_ns()
+            dt_s = min(max((t_ns - last_ns) * 1e-9, 0.1 * period_s), MAX_DT_PERIODS * period_s)
+            last_ns = t_ns
+            self.step(dt_s, t_ns + wall_offset_ns)
+            self._publish_state(state_pub)
+            self.latency.add("tick", (time.perf_counter() - t0) * 1e3)
+            self.started.set()
+            if t0 >= next_diag:
+                next_diag = t0 + diag_period_s
+                diag_pub.put(self.diagnostics())
+            self.counters["overruns"] += loop.tick()
+
+    def _brake_to_rest(self, state_pub: Publisher) -> None:
+        """On shutdown: brake the setpoint to rest within the limits, publishing as usual."""
+        if self._state is None or not self.limiter.initialised:
+            return
+        never = threading.Event()
+        loop = RateLoop(self.config.rate_hz, never)
+        horizon_s = float(np.max(self.spec.v_max / self.spec.a_max)) + 0.1
+        deadline = time.perf_counter() + horizon_s
+        wall_offset_ns = now_ns() - time.monotonic_ns()
+        last_ns = time.monotonic_ns() - int(loop.period_s * 1e9)
+        while not self.limiter.at_rest and time.perf_counter() < deadline:
+            t_ns = time.monotonic_ns()
+            dt_s = (t_ns - last_ns) * 1e-9
+            dt_s = min(max(dt_s, 0.1 * loop.period_s), MAX_DT_PERIODS * loop.period_s)
+            last_ns = t_ns
+            self.step(dt_s, t_ns + wall_offset_ns, brake=True)
+            self._publish_state(state_pub)
+            loop.tick()
+
+    # ------------------------------------------------------------------ one tick
+
+    def step(self, dt_s: float, t_tick_ns: int | None = None, brake: bool = False) -> None:
+        """Read the state, run the safety layer and send one setpoint to the driver.
+
+        Args:
+            dt_s: time since the previous step [s].
+            t_tick_ns: the time the setpoint is for, on the same clock as ``dt_s``'s
+                differences, expressed as wall-clock ns (None: now).
+            brake: brake to rest whatever the commands (shutdown).
+        """
+        t_tick = now_ns() if t_tick_ns is None else t_tick_ns
+        try:
+            state = self.driver.read_state()
+        except DriverError as exc:
+            self._on_fault(exc)
+            return
+        if self.mode == "fault" or not self.limiter.initialised:
+            self.limiter.reset(state.q)
+        self._state = state
+        t = now_ns()
+        rec = self.commands.latest()
+        trips = self.watchdog.trips
+        following = self.watchdog.update(None if rec is None else rec.received_ns, t)
+        following = following and not brake
+        if self.watchdog.trips != trips:
+            self.counters["watchdog_trips"] = self.watchdog.trips
+            log.warning(
+                "watchdog: no valid joint command for %.0f ms, braking to a hold",
+                self.config.watchdog_timeout_ms,
+            )
+        if following and rec is not None:
+            q_t, v_t = self.validator.joint_targets(rec.msg)
+            q_ref, v_ref = self.limiter.step(dt_s, q_t, v_t)
+        else:
+            q_ref, v_ref = self.limiter.step(dt_s)
+        grasps = self._grasp_targets(following, state, t)
+        try:
+            self.driver.send_command(DriverCommand(q_ref, v_ref, grasps, t_tick))
+        except DriverError as exc:
+            self._on_fault(exc)
+            return
+        t_apply = now_ns()
+        if self.mode != "following" and following:
+            log.info("following joint commands from %s", rec.msg.header.source if rec else "?")
+        self.mode = "following" if following else "holding"
+        self._fault = ""
+        if following and rec is not None and rec is not self._applied:
+            self._record_applied(rec, t_apply)
+        self._max_tracking_error_rad = max(
+            self._max_tracking_error_rad, float(np.max(np.abs(q_ref - state.q)))
+        )
+
+    def _record_applied(self, rec: Received[JointCommand], t_apply_ns: int) -> None:
+        self._applied = rec
+        h = rec.msg.header
+        self.counters["commands_applied"] += 1
+        self._command_latency_ms = (t_apply_ns - h.stamp_ns) * 1e-6
+        self._end_to_end_ms = (t_apply_ns - h.origin_ns) * 1e-6 if h.origin_ns > 0 else -1.0
+        self.latency.add("command->apply", self._command_latency_ms)
+        self.latency.add_ns("receive->apply", rec.received_ns, t_apply_ns)
+        self.latency.add_ns("end_to_end", h.origin_ns, t_apply_ns)
+
+    def _grasp_targets(
+        self, following: bool, state: DriverState, t: int
+    ) -> list[GraspIntent] | None:
+        """The latest fresh grasp command while following; otherwise freeze the hands once."""
+        rec = self.grasp_commands.latest()
+        usable = (
+            following
+            and rec is not None
+            and rec.received_ns > self.watchdog.tripped_at_ns
+            and t - rec.received_ns <= self.config.grasp_timeout_ms * 1e6
+        )
+        if usable and rec is not None:
+            self._grasps_frozen = False
+            if rec is self._applied_grasp:
+                return None
+            self._applied_grasp = rec
+            return list(rec.msg.grasps)
+        if self._grasps_frozen:
+            return None
+        self._grasps_frozen = True
+        return [GraspIntent(g.side, g.grasp_type, g.closure) for g in state.grasps]
+
+    def _on_fault(self, exc: DriverError) -> None:
+        self.counters["driver_errors"] += 1
+        if self.mode != "fault":
+            log.error("driver fault: %s; holding", exc)
+        self.mode = "fault"
+        self._fault = str(exc)
+        try:
+            self.driver.hold()
+        except DriverError as hold_exc:
+            log.error("driver hold failed: %s", hold_exc)
+
+    # ------------------------------------------------------------------ outputs
+
+    def joint_state(self) -> JointState | None:
+        """The JointState message for the latest measured state (None before the first)."""
+        s = self._state
+        if s is None:
+            return None
+        return JointState(
+            header=self.header.next(origin_ns=s.stamp_ns),
+            names=self._names,
+            position_rad=s.q.tolist(),
+            velocity_rad_s=s.qd.tolist(),
+            mode=self.mode,
+            grasps=[GraspState(g.side, g.grasp_type, g.closure) for g in s.grasps],
+            last_command_seq=-1 if self._applied is None else self._applied.msg.header.seq,
+            command_latency_ms=self._command_latency_ms,
+            end_to_end_latency_ms=self._end_to_end_ms,
+        )
+
+    def _publish_state(self, pub: Publisher) -> None:
+        msg = self.joint_state()
+        if msg is not None:
+            pub.put(msg)
+
+    def counter_snapshot(self) -> dict[str, int]:
+        """All monotonic counters: own, joint-command rejections and grasp-command rejections."""
+        out = dict(self.counters)
+        for prefix, drops, tag in (
+            ("command", self.command_drops, JointCommand.TYPE),
+            ("grasp", self.grasp_drops, GraspCommand.TYPE),
+        ):
+            counts = dict(drops.counts)
+            out[f"{prefix}_dropped_malformed"] = counts.get(f"malformed_{tag}", 0)
+            for reason in ("invalid", "stale", "out_of_order"):
+                out[f"{prefix}_{reason}"] = counts.get(reason, 0)
+        out["commands_received"] = self.commands.count
+        out["grasp_commands_received"] = self.grasp_commands.count
+        return out
+
+    def diagnostics(self) -> Diagnostics:
+        """The bridge's Diagnostics message (latencies, counters, readings, status)."""
+        rate = getattr(self, "_rate", None)
+        values = {
+            "following": 1.0 if self.mode == "following" else 0.0,
+            "max_tracking_error_rad": self._max_tracking_error_rad,
+            "command_latency_ms": self._command_latency_ms,
+            "end_to_end_latency_ms": self._end_to_end_ms,
+        }
+        values.update(self.driver.status())
+        self._max_tracking_error_rad = 0.0
+        return Diagnostics(
+            header=self.diag_header.next(),
+            service=SERVICE,
+            rate_hz=0.0 if rate is None else rate.hz,
+            latencies=self.latency.summary(),
+            counters=self.counter_snapshot(),
+            values=values,
+            status=self._status(),
+        )
+
+    def _status(self) -> str:
+        if self.mode == "fault":
+            return f"fault: {self._fault}"
+        if self.mode == "following":
+            return f"following ({self.driver.name})"
+        if self.mode == "disconnected":
+            return "disconnected"
+        why = (
+            "no command yet"
+            if self.watchdog.trips == 0 and self._applied is None
+            else (f"watchdog: no valid command for {self.config.watchdog_timeout_ms:.0f} ms")
+        )
+        rejected = self.command_drops.last_error
+        return f"holding ({why})" + (f"; last rejected command: {rejected}" if rejected else "")

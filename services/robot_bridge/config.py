@@ -1,0 +1,77 @@
+"""Typed configuration of the robot bridge (``bridge.toml``)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from astro_teleop.common.config import ConfigError
+from astro_teleop.common.runtime import ServiceBase
+from astro_teleop.services.robot_bridge.drivers import parse_driver_options
+
+
+@dataclass
+class DriverConfig:
+    """Which driver runs the robot, and its options.
+
+    Attributes:
+        type: a registered driver name (``sim_astro``, ``astro_hardware``).
+        options: the driver's own options, checked against its config dataclass.
+        parsed: the typed options (built from ``options``; not a TOML key).
+    """
+
+    type: str = "sim_astro"
+    options: dict[str, Any] = field(default_factory=dict)
+    parsed: Any = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        self.parsed = parse_driver_options(self.type, self.options, "options")
+
+
+@dataclass
+class BridgeConfig(ServiceBase):
+    """The robot bridge service.
+
+    Attributes:
+        robot_config: robot config TOML path (empty: the builtin Astro config).
+        rate_hz: control loop and ``joint_state`` publication rate [Hz].
+        watchdog_timeout_ms: no valid joint command for this long -> brake to a hold [ms].
+        max_command_age_ms: commands older than this at arrival are rejected as stale [ms].
+        accel_limit_rad_s2: acceleration limit of every joint's setpoint [rad/s^2].
+        position_tolerance_rad: commands this far outside a position limit are still accepted
+            (clipped to it) for numerical round-off; beyond, rejected [rad].
+        grasp_timeout_ms: a grasp command older than this is not applied; hands keep their
+            closure [ms].
+        diagnostics_rate_hz: rate of the ``bridge/diagnostics`` message [Hz].
+        driver: the ``[driver]`` table.
+    """
+
+    robot_config: str = ""
+    rate_hz: float = 500.0
+    watchdog_timeout_ms: float = 100.0
+    max_command_age_ms: float = 50.0
+    accel_limit_rad_s2: float = 10.0
+    position_tolerance_rad: float = 1e-6
+    grasp_timeout_ms: float = 500.0
+    diagnostics_rate_hz: float = 2.0
+    driver: DriverConfig = field(default_factory=DriverConfig)
+
+    def __post_init__(self) -> None:
+        for name in (
+            "rate_hz",
+            "watchdog_timeout_ms",
+            "max_command_age_ms",
+            "accel_limit_rad_s2",
+            "grasp_timeout_ms",
+            "diagnostics_rate_hz",
+        ):
+            if not getattr(self, name) > 0:
+                raise ConfigError(name, f"must be > 0, got {getattr(self, name)}")
+        if not self.position_tolerance_rad >= 0:
+            raise ConfigError("position_tolerance_rad", "must be >= 0")
+        if self.watchdog_timeout_ms < 2000.0 / self.rate_hz:
+            raise ConfigError(
+                "watchdog_timeout_ms",
+                f"{self.watchdog_timeout_ms} ms is shorter than two loop periods at "
+                f"rate_hz = {self.rate_hz}",
+            )

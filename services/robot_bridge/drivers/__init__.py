@@ -1,0 +1,28 @@
+"""Robot drivers, registered by name (importing this package registers the built-in ones)."""
+
+from astro_teleop.services.robot_bridge.drivers import astro_hardware, sim_astro
+from astro_teleop.services.robot_bridge.drivers.base import (
+    DRIVERS,
+    DriverCommand,
+    DriverError,
+    DriverState,
+    DriverUnavailableError,
+    RobotDriver,
+    make_driver,
+    parse_driver_options,
+    register_driver,
+)
+
+__all__ = [
+    "DRIVERS",
+    "DriverCommand",
+    "DriverError",
+    "DriverState",
+    "DriverUnavailableError",
+    "RobotDriver",
+    "astro_hardware",
+    "make_driver",
+    "parse_driver_options",
+    "register_driver",
+    "sim_astro",
+]

@@ -1,0 +1,113 @@
+"""The place for the real Astro driver (Apptronik's SDK over the robot's network).
+
+This module is deliberately **not** a simulation: there is no Apptronik SDK and no robot on
+the machines this project is developed and tested on, so :meth:`AstroHardware.connect` raises
+:class:`DriverUnavailableError` explaining what is missing and what to configure. Everything above
+the driver (validation, watchdog, rate limiting, Zenoh) is the same for the simulator and the
+hardware, so wiring the SDK in means implementing the five methods here:
+
+- ``connect``: open the SDK session to ``address`` within ``connect_timeout_ms``, check the
+  robot reports the joint names of the robot config, switch to position (or impedance) mode.
+- ``read_state``: the latest measured joint positions/velocities and hand states, mapped to
+  the robot config's joint order, stamped with the SDK's sensing time on the wall clock.
+- ``send_command``: stream the setpoint (position + velocity feed-forward, already rate
+  limited by the bridge); must not block the bridge's loop.
+- ``hold``: the controller's own hold/brake mode (decelerate and hold position).
+- ``disconnect``: hold, then release the SDK session.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+from dataclasses import dataclass
+from typing import Literal
+
+from astro_teleop.common.config import ConfigError
+from astro_teleop.services.robot_bridge.drivers.base import (
+    DriverCommand,
+    DriverError,
+    DriverState,
+    DriverUnavailableError,
+    RobotDriver,
+    register_driver,
+)
+from astro_teleop.services.robot_bridge.spec import RobotSpec
+
+
+@dataclass
+class AstroHardwareConfig:
+    """Options of the Astro hardware driver (``[driver.options]`` with ``type = "astro_hardware"``).
+
+    Attributes:
+        address: the robot controller's address on the robot network (host or IP; no default,
+            ask the robot's network setup).
+        port: the controller's SDK port (0: the SDK's default).
+        sdk_module: Python module name of Apptronik's SDK, once installed.
+        control_mode: joint control mode requested from the controller.
+        connect_timeout_ms: how long to wait for the controller [ms].
+    """
+
+    address: str = ""
+    port: int = 0
+    sdk_module: str = ""
+    control_mode: Literal["position", "impedance"] = "position"
+    connect_timeout_ms: int = 2000
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.port <= 65535:
+            raise ConfigError("port", f"must be in 0..65535, got {self.port}")
+        if self.connect_timeout_ms <= 0:
+            raise ConfigError("connect_timeout_ms", "must be > 0")
+
+
+@register_driver("astro_hardware", AstroHardwareConfig)
+class AstroHardware(RobotDriver):
+    """The real Astro. Not available here: :meth:`connect` says what is missing."""
+
+    def __init__(self, config: AstroHardwareConfig, spec: RobotSpec) -> None:
+        self.config = config
+        self.spec = spec
+
+    def connect(self) -> None:
+        cfg = self.config
+        missing = []
+        if not cfg.sdk_module:
+            missing.append(
+                "Apptronik's Astro SDK is not configured: install it from Apptronik and set "
+                '[driver.options] sdk_module = "<its Python module>"'
+            )
+        elif importlib.util.find_spec(cfg.sdk_module) is None:
+            missing.append(
+                f"the SDK module {cfg.sdk_module!r} is not installed in this Python environment"
+            )
+        if not cfg.address:
+            missing.append(
+                "no robot controller address: set [driver.options] address (and port) to the "
+                "Astro controller on the robot network"
+            )
+        if not missing:
+            missing.append(
+                "the SDK calls are not wired in yet: implement connect/read_state/"
+                "send_command/hold/disconnect in services/robot_bridge/drivers/astro_hardware.py"
+            )
+        raise DriverUnavailableError(
+            "Astro hardware driver cannot connect: "
+            + "; ".join(missing)
+            + '. To run without the robot, use [driver] type = "sim_astro" (the default).'
+        )
+
+    @property
+    def is_connected(self) -> bool:
+        return False
+
+    def read_state(self) -> DriverState:
+        raise DriverError("astro_hardware is not connected")
+
+    def send_command(self, command: DriverCommand) -> None:
+        raise DriverError("astro_hardware is not connected")
+
+    def hold(self) -> None:
+        """Nothing to hold while not connected."""
+
+    def disconnect(self) -> None:
+        """Nothing to release while not connected."""

@@ -1,0 +1,273 @@
+"""A simulated Astro: per-joint position servos with limits, command latency and hands.
+
+Model, per joint, integrated over the real elapsed time between calls (sub-steps of at most
+``max_substep_ms``, semi-implicit Euler):
+
+- **Command latency**: a setpoint for time ``t`` (its ``stamp_ns``, at the latest when it is
+  sent) reaches the servo at ``t + command_latency_ms`` (a delay line, like the robot's
+  network and controller cycle).
+- **Setpoint interpolation**: the servo's setpoint moves linearly from one setpoint to the
+  next (the delay line knows the next one in advance); with no next one yet it extrapolates
+  ``q_k + v_k (t - t_k)`` for at most ``max_extrapolation_ms`` and then stays there (a stalled
+  setpoint stream stops the robot), and it moves on continuously when the next one arrives.
+- **Servo**: a critically damped position loop, natural frequency ``w = 2 pi bandwidth``:
+  ``a = w^2 (x - q) - 2 w qd``, clipped to ``±motor_accel_limit_rad_s2``; ``qd`` clipped to
+  the robot's ``v_max``; ``q`` stops hard at the position limits (a joint end stop).
+  Its impulse response is non-negative with unit area, so it does not overshoot: a setpoint
+  within limits, velocity and acceleration bounds gives a motion within the same bounds, with
+  a lag of ``2 / w`` for ramps (~13 ms at 25 Hz).
+- **Hands**: closure moves towards the commanded closure at ``closure_rate_per_s``; a new grasp
+  type is taken only once the hand is open (closure <= ``grasp_open_threshold``): the hand
+  opens first, switches, then closes to the new target.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from astro_teleop.common.config import ConfigError
+from astro_teleop.common.messages import GraspIntent, GraspState, Side
+from astro_teleop.services.robot_bridge.drivers.base import (
+    DriverCommand,
+    DriverError,
+    DriverState,
+    RobotDriver,
+    register_driver,
+)
+from astro_teleop.services.robot_bridge.spec import RobotSpec
+
+SIDES: tuple[Side, ...] = ("left", "right")
+MAX_SUBSTEPS = 200
+"""Sub-steps per integration call; a longer gap uses longer sub-steps (stable up to w*h < 2)."""
+
+
+@dataclass
+class SimAstroConfig:
+    """Options of the simulated Astro (``[driver.options]`` with ``type = "sim_astro"``).
+
+    Attributes:
+        command_latency_ms: delay from ``send_command`` to the servo acting on it [ms].
+        servo_bandwidth_hz: natural frequency of each joint's position servo [Hz].
+        motor_accel_limit_rad_s2: the motors' acceleration capability [rad/s^2] (the bridge's
+            own limit is lower, so its setpoints are what bounds the motion).
+        max_extrapolation_ms: how long a setpoint is extrapolated along its velocity [ms].
+        max_substep_ms: longest integration sub-step [ms].
+        closure_rate_per_s: hand closure rate [1/s] (0 -> 1 in ``1 / rate`` seconds).
+        grasp_open_threshold: closure below which the grasp type may change [1].
+        initial_position_rad: start position of named joints [rad]; others start at neutral.
+    """
+
+    command_latency_ms: float = 8.0
+    servo_bandwidth_hz: float = 25.0
+    motor_accel_limit_rad_s2: float = 40.0
+    max_extrapolation_ms: float = 25.0
+    max_substep_ms: float = 1.0
+    closure_rate_per_s: float = 2.0
+    grasp_open_threshold: float = 0.05
+    initial_position_rad: dict[str, float] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        positive = (
+            "servo_bandwidth_hz",
+            "motor_accel_limit_rad_s2",
+            "max_substep_ms",
+            "closure_rate_per_s",
+        )
+        for name in positive:
+            if not getattr(self, name) > 0:
+                raise ConfigError(name, f"must be > 0, got {getattr(self, name)}")
+        for name in ("command_latency_ms", "max_extrapolation_ms"):
+            if not getattr(self, name) >= 0:
+                raise ConfigError(name, f"must be >= 0, got {getattr(self, name)}")
+        if not 0.0 <= self.grasp_open_threshold < 1.0:
+            raise ConfigError("grasp_open_threshold", "must be in [0, 1)")
+
+
+@dataclass
+class _Setpoint:
+    effective_ns: int  # monotonic time the servo starts acting on it [ns]
+    q: np.ndarray
+    qd: np.ndarray
+
+
+@register_driver("sim_astro", SimAstroConfig)
+class SimAstro(RobotDriver):
+    """The simulated Astro; thread-safe."""
+
+    def __init__(self, config: SimAstroConfig, spec: RobotSpec) -> None:
+        self.config = config
+        self.spec = spec
+        q0 = spec.q_neutral.copy()
+        for joint, value in config.initial_position_rad.items():
+            i = spec.index.get(joint)
+            key = f"driver.options.initial_position_rad.{joint}"
+            if i is None:
+                raise ConfigError(
+                    key, f"unknown joint; valid joints: {', '.join(spec.joint_names)}"
+                )
+            if not spec.q_lower[i] <= value <= spec.q_upper[i]:
+                raise ConfigError(
+                    key, f"{value} outside [{spec.q_lower[i]}, {spec.q_upper[i]}] rad"
+                )
+            q0[i] = value
+        self._q0 = q0
+        self._lock = threading.Lock()
+        self._connected = False
+        self._w = 2.0 * math.pi * config.servo_bandwidth_hz
+        self._latency_ns = int(config.command_latency_ms * 1e6)
+        self._extrapolation_s = config.max_extrapolation_ms * 1e-3
+        self._substep_ns = max(1, int(config.max_substep_ms * 1e6))
+        self._reset_state()
+
+    def _reset_state(self) -> None:
+        # Integration runs on the monotonic clock; stamps convert it to the wall clock with
+        # one offset, so a state's stamp is exactly the time it was integrated to.
+        self._wall_offset_ns = time.time_ns() - time.monotonic_ns()
+        self._q = self._q0.copy()
+        self._qd = np.zeros(self.spec.n)
+        self._t_ns = time.monotonic_ns()
+        self._pending: deque[tuple[_Setpoint, list[GraspIntent] | None]] = deque()
+        self._active = _Setpoint(self._t_ns, self._q.copy(), np.zeros(self.spec.n))
+        default = self.spec.grasp_types[0]
+        self._grasps = {s: GraspState(side=s, grasp_type=default, closure=0.0) for s in SIDES}
+        self._grasp_targets = {s: GraspIntent(side=s, grasp_type=default) for s in SIDES}
+
+    # ------------------------------------------------------------------ interface
+
+    def connect(self) -> None:
+        with self._lock:
+            self._reset_state()
+            self._connected = True
+
+    @property
+    def is_connected(self) -> bool:
+        return self._connected
+
+    def read_state(self) -> DriverState:
+        with self._lock:
+            self._require_connected()
+            t = time.monotonic_ns()
+            self._advance(t)
+            return DriverState(
+                q=self._q.copy(),
+                qd=self._qd.copy(),
+                grasps=[GraspState(g.side, g.grasp_type, g.closure) for g in self._grasps.values()],
+                stamp_ns=t + self._wall_offset_ns,
+            )
+
+    def send_command(self, command: DriverCommand) -> None:
+        q = np.asarray(command.q, dtype=float)
+        qd = np.asarray(command.qd, dtype=float)
+        if q.shape != (self.spec.n,) or qd.shape != (self.spec.n,):
+            raise DriverError(f"setpoint of shape {q.shape}/{qd.shape}, expected ({self.spec.n},)")
+        for g in command.grasps or []:
+            if g.grasp_type not in self.spec.grasp_types:
+                raise DriverError(
+                    f"grasp type {g.grasp_type!r} not one of {list(self.spec.grasp_types)}"
+                )
+        with self._lock:
+            self._require_connected()
+            t = time.monotonic_ns()
+            if command.stamp_ns > 0:
+                t = min(t, command.stamp_ns - self._wall_offset_ns)
+            effective = t + self._latency_ns
+            last = self._pending[-1][0] if self._pending else self._active
+            effective = max(effective, last.effective_ns + 1, self._t_ns + 1)
+            if not self._pending:
+                # The servo was extrapolating the active setpoint: the segment to the new one
+                # starts where the servo's setpoint is now, so it stays continuous.
+                self._active = _Setpoint(
+                    self._t_ns, self._setpoint_at(self._t_ns), self._active.qd.copy()
+                )
+            grasps = None if command.grasps is None else list(command.grasps)
+            self._pending.append((_Setpoint(effective, q.copy(), qd.copy()), grasps))
+
+    def hold(self) -> None:
+        with self._lock:
+            if not self._connected:
+                return
+            t = time.monotonic_ns()
+            self._advance(t)
+            self._pending.clear()
+            self._active = _Setpoint(t, self._q.copy(), np.zeros(self.spec.n))
+            for side, g in self._grasps.items():
+                self._grasp_targets[side] = GraspIntent(side, g.grasp_type, g.closure)
+
+    def disconnect(self) -> None:
+        self.hold()
+        with self._lock:
+            self._connected = False
+
+    def status(self) -> dict[str, float]:
+        with self._lock:
+            return {
+                "sim_command_latency_ms": self.config.command_latency_ms,
+                "sim_pending_setpoints": float(len(self._pending)),
+            }
+
+    # ------------------------------------------------------------------ simulation
+
+    def _require_connected(self) -> None:
+        if not self._connected:
+            raise DriverError("sim_astro is not connected (call connect() first)")
+
+    def _activate(self, t_ns: int) -> None:
+        while self._pending and self._pending[0][0].effective_ns <= t_ns:
+            setpoint, grasps = self._pending.popleft()
+            self._active = setpoint
+            for g in grasps or []:
+                self._grasp_targets[g.side] = g
+
+    def _setpoint_at(self, t_ns: int) -> np.ndarray:
+        sp = self._active
+        if self._pending:
+            nxt = self._pending[0][0]
+            span = nxt.effective_ns - sp.effective_ns
+            frac = min(max((t_ns - sp.effective_ns) / span, 0.0), 1.0) if span > 0 else 1.0
+            x = sp.q + (nxt.q - sp.q) * frac
+        else:
+            dt = min((t_ns - sp.effective_ns) * 1e-9, self._extrapolation_s)
+            x = sp.q + sp.qd * max(dt, 0.0)
+        return np.minimum(np.maximum(x, self.spec.q_lower), self.spec.q_upper)
+
+    def _advance(self, t_ns: int) -> None:
+        gap = t_ns - self._t_ns
+        if gap <= 0:
+            return
+        n = min(MAX_SUBSTEPS, -(-gap // self._substep_ns))
+        h_ns = gap / n
+        s, w = self.spec, self._w
+        a_mot = self.config.motor_accel_limit_rad_s2
+        for k in range(1, n + 1):
+            t = self._t_ns + round(k * h_ns)
+            self._activate(t)
+            x = self._setpoint_at(t)
+            h = h_ns * 1e-9
+            a = np.minimum(np.maximum(w * w * (x - self._q) - 2.0 * w * self._qd, -a_mot), a_mot)
+            qd = np.minimum(np.maximum(self._qd + a * h, -s.v_max), s.v_max)
+            q = self._q + qd * h
+            at_stop = (q < s.q_lower) | (q > s.q_upper)
+            if at_stop.any():
+                q = np.minimum(np.maximum(q, s.q_lower), s.q_upper)
+                qd = np.where(at_stop, 0.0, qd)
+            self._q, self._qd = q, qd
+            self._step_grasps(h)
+        self._t_ns = t_ns
+
+    def _step_grasps(self, h_s: float) -> None:
+        dc = self.config.closure_rate_per_s * h_s
+        for side, state in self._grasps.items():
+            target = self._grasp_targets[side]
+            goal = min(max(target.closure, 0.0), 1.0)
+            if target.grasp_type != state.grasp_type:
+                if state.closure <= self.config.grasp_open_threshold:
+                    state.grasp_type = target.grasp_type
+                else:
+                    goal = 0.0
+            state.closure = state.closure + min(max(goal - state.closure, -dc), dc)
