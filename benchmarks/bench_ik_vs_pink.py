@@ -103,6 +103,7 @@ def run_pink(robot: RobotModel, steps: int, dt_s: float, period_s: float) -> dic
     """Closed-loop run of pink on the same problem; per-step times [s] and min distance [m]."""
     import pink
     from pink.barriers import SelfCollisionBarrier
+    from pink.exceptions import NoSolutionFound
     from pink.limits import ConfigurationLimit, VelocityLimit
     from pink.tasks import FrameTask, PostureTask
 
@@ -141,28 +142,34 @@ def run_pink(robot: RobotModel, steps: int, dt_s: float, period_s: float) -> dic
     posture = PostureTask(cost=1e-3)
     posture.set_target(robot.q_neutral)
     tasks = {**hands, "head": head, "torso_pitch": lean, "torso_yaw": yaw}
+    # pink's default CBF gain (1.0): with gain 1 / horizon_s (20 /s, our look-ahead) its QP
+    # was infeasible in most steps of this script and the robot ended in collision.
     barrier = SelfCollisionBarrier(n_collision_pairs=len(geom_model.collisionPairs), d_min=0.0)
     limits = [ConfigurationLimit(model), VelocityLimit(model, robot.v_max)]
-    times, min_d = [], math.inf
+    times, min_d, failures = [], math.inf, 0
     for k in range(steps):
         targets = scripted_targets(start, k * dt_s, period_s)
         t0 = time.perf_counter()
         configuration.update(q)
         for name, task in tasks.items():
             task.set_target(base * targets[name])
-        velocity = pink.solve_ik(
-            configuration,
-            [*tasks.values(), posture],
-            dt_s,
-            solver="piqp",
-            limits=limits,
-            barriers=[barrier],
-            safety_break=False,
-        )
+        try:
+            velocity = pink.solve_ik(
+                configuration,
+                [*tasks.values(), posture],
+                dt_s,
+                solver="piqp",
+                limits=limits,
+                barriers=[barrier],
+                safety_break=False,
+            )
+        except NoSolutionFound:
+            velocity = np.zeros(model.nv)  # same policy as TeleopIk: hold, count
+            failures += 1
         q = pin.integrate(model, q, velocity * dt_s)
         times.append(time.perf_counter() - t0)
         min_d = min(min_d, float(ik.pair_distances(q).min()))
-    return {"times": np.array(times), "min_distance_m": min_d, "failures": 0}
+    return {"times": np.array(times), "min_distance_m": min_d, "failures": failures}
 
 
 def main() -> None:
