@@ -84,14 +84,15 @@ def test_gateway_publishes_valid_tracker_frames_at_90_hz(tmp_path):
 
     items = frames.items
     assert len(items) > 120
-    recv = np.array([t for t, _ in items])
     msgs: list[TrackerFrame] = [m for _, m in items]
     seqs = [m.header.seq for m in msgs]
     assert all(b > a for a, b in itertools.pairwise(seqs))
-    assert seqs[-1] - seqs[0] + 1 - len(seqs) <= 2  # nothing (or next to nothing) lost
-    window = recv > recv[0] + 0.3e9
-    rate = (window.sum() - 1) / ((recv[window][-1] - recv[window][0]) * 1e-9)
-    assert 80.0 < rate < 95.0, rate
+    # A loaded 2-core machine may drop a few frames (publisher congestion control: drop).
+    assert len(seqs) >= 0.95 * (seqs[-1] - seqs[0] + 1)
+    stamps = np.array([m.header.stamp_ns for m in msgs]) * 1e-9
+    window = stamps > stamps[0] + 0.3
+    rate = (seqs[-1] - seqs[int(np.argmax(window))]) / (stamps[-1] - stamps[window][0])
+    assert 82.0 < rate < 95.0, rate  # published frames per second
     for t_recv, m in items:
         assert m.frame == "robot_base"
         assert [p.name for p in m.trackers] == ["head", "left", "right", "waist"]

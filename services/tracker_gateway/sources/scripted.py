@@ -69,6 +69,8 @@ _RANGES: dict[str, tuple[tuple[float, float, float], tuple[float, float, float]]
 }
 _FREQ_RANGE_HZ = (0.05, 0.35)
 _N_SINES = 3
+MAX_CATCH_UP = 2
+"""Most sample periods a late reader catches up on at once; beyond, samples are skipped."""
 
 InputScript = Literal["demo", "calibrate_only", "none"]
 
@@ -218,8 +220,9 @@ class ScriptedMotion:
 class ScriptedSource(TrackerSource):
     """Emits :class:`ScriptedMotion` samples at ``rate_hz`` on the wall clock.
 
-    When the reader falls behind, samples are skipped (never burst): sample ``k`` is always the
-    motion at ``k / rate_hz`` after open.
+    A reader late by up to :data:`MAX_CATCH_UP` periods (sleep overshoot) gets the missed
+    samples at once, so the average rate holds; later than that, samples are skipped rather
+    than burst. Sample ``k`` is always the motion at ``k / rate_hz`` after open.
     """
 
     def __init__(self, config: ScriptedSourceConfig) -> None:
@@ -282,10 +285,10 @@ class ScriptedSource(TrackerSource):
                 return None
         elif self._closed.is_set():
             return None
-        late = int((time.perf_counter() - self._t0) / period) - self._next_seq
-        if late > 0:
-            self.skipped += late
-            self._next_seq += late
+        current = int((time.perf_counter() - self._t0) / period)
+        if current - self._next_seq > MAX_CATCH_UP:
+            self.skipped += current - self._next_seq
+            self._next_seq = current
         seq = self._next_seq
         self._next_seq += 1
         sample = self.motion.sample_at(seq * period, seq=seq, sensed_ns=now_ns())
