@@ -7,9 +7,10 @@ Model, per joint, integrated over the real elapsed time between calls (sub-steps
   sent) reaches the servo at ``t + command_latency_ms`` (a delay line, like the robot's
   network and controller cycle).
 - **Setpoint interpolation**: the servo's setpoint moves linearly from one setpoint to the
-  next (the delay line knows the next one in advance); with no next one yet it extrapolates
-  ``q_k + v_k (t - t_k)`` for at most ``max_extrapolation_ms`` and then stays there (a stalled
-  setpoint stream stops the robot), and it moves on continuously when the next one arrives.
+  next (the delay line knows the next one in advance), taking at most
+  ``max_interpolation_ms``; with no next one yet it extrapolates ``q_k + v_k (t - t_k)`` for
+  at most ``max_extrapolation_ms`` and then stays there (a stalled setpoint stream stops the
+  robot).
 - **Servo**: a critically damped position loop, natural frequency ``w = 2 pi bandwidth``:
   ``a = w^2 (x - q) - 2 w qd``, clipped to ``±motor_accel_limit_rad_s2``; ``qd`` clipped to
   the robot's ``v_max``; ``q`` stops hard at the position limits (a joint end stop).
@@ -57,6 +58,8 @@ class SimAstroConfig:
         motor_accel_limit_rad_s2: the motors' acceleration capability [rad/s^2] (the bridge's
             own limit is lower, so its setpoints are what bounds the motion).
         max_extrapolation_ms: how long a setpoint is extrapolated along its velocity [ms].
+        max_interpolation_ms: longest time the servo's setpoint takes to move from one
+            setpoint to the next (after a longer gap it waits, then moves in this time) [ms].
         max_substep_ms: longest integration sub-step [ms].
         closure_rate_per_s: hand closure rate [1/s] (0 -> 1 in ``1 / rate`` seconds).
         grasp_open_threshold: closure below which the grasp type may change [1].
@@ -67,6 +70,7 @@ class SimAstroConfig:
     servo_bandwidth_hz: float = 25.0
     motor_accel_limit_rad_s2: float = 40.0
     max_extrapolation_ms: float = 25.0
+    max_interpolation_ms: float = 10.0
     max_substep_ms: float = 1.0
     closure_rate_per_s: float = 2.0
     grasp_open_threshold: float = 0.05
@@ -82,7 +86,7 @@ class SimAstroConfig:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ConfigError(name, f"must be > 0, got {getattr(self, name)}")
-        for name in ("command_latency_ms", "max_extrapolation_ms"):
+        for name in ("command_latency_ms", "max_extrapolation_ms", "max_interpolation_ms"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(name, f"must be >= 0, got {getattr(self, name)}")
         if not 0.0 <= self.grasp_open_threshold < 1.0:
@@ -122,6 +126,7 @@ class SimAstro(RobotDriver):
         self._w = 2.0 * math.pi * config.servo_bandwidth_hz
         self._latency_ns = int(config.command_latency_ms * 1e6)
         self._extrapolation_s = config.max_extrapolation_ms * 1e-3
+        self._interpolation_ns = int(config.max_interpolation_ms * 1e6)
         self._substep_ns = max(1, int(config.max_substep_ms * 1e6))
         self._reset_state()
 
@@ -180,11 +185,11 @@ class SimAstro(RobotDriver):
             last = self._pending[-1][0] if self._pending else self._active
             effective = max(effective, last.effective_ns + 1, self._t_ns + 1)
             if not self._pending:
-                # The servo was extrapolating the active setpoint: the segment to the new one
-                # starts where the servo's setpoint is now, so it stays continuous.
-                self._active = _Setpoint(
-                    self._t_ns, self._setpoint_at(self._t_ns), self._active.qd.copy()
-                )
+                # The servo holds or extrapolates the active setpoint until the segment to the
+                # new one starts, at most max_interpolation_ms before it takes effect.
+                span = min(effective - last.effective_ns, self._interpolation_ns)
+                start = max(self._t_ns, effective - span)
+                self._active = _Setpoint(start, self._setpoint_at(start), self._active.qd.copy())
             grasps = None if command.grasps is None else list(command.grasps)
             self._pending.append((_Setpoint(effective, q.copy(), qd.copy()), grasps))
 
