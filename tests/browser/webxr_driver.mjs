@@ -57,12 +57,17 @@ try {
   await page.goto(url);
   await page.waitForSelector("#enter:not([disabled])", { timeout: 10000 });
   await page.click("#enter");
-  await page.waitForFunction(
-    () => window.astroTeleop.session && window.astroTeleop.link.state.connected &&
-      window.astroTeleop.xrFrames > 2,
-    null, { timeout: 10000 });
-  out({ ok: true, ready: true, startup_ms: Date.now() - t0,
-        ref_space: await page.evaluate(() => window.astroTeleop.refSpaceType) });
+  // Ready when streaming in the immersive session, or as soon as the gateway refused the page.
+  await page.waitForFunction(() => {
+    const a = window.astroTeleop, s = a.link.state;
+    return (a.session && s.connected && a.xrFrames > 2) || s.refused || s.takenOverBy;
+  }, null, { timeout: 10000 });
+  const st = await page.evaluate(() => ({
+    ref_space: window.astroTeleop.refSpaceType,
+    refused: window.astroTeleop.link.state.refused,
+    dom_status: document.getElementById("status").textContent,
+  }));
+  out({ ok: true, ready: !st.refused, startup_ms: Date.now() - t0, ...st });
 
   const handlers = {
     pose: (c) => page.evaluate(({ device, p, q }) => {
