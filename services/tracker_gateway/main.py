@@ -23,10 +23,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--source", choices=KNOWN_SOURCES, help="tracker source (overrides [source] type)"
     )
     g.add_argument("--record", metavar="FILE", help="record every raw tracker sample to FILE")
-    g.add_argument("--replay", metavar="FILE", help="shorthand for --source replay with this file")
+    g.add_argument(
+        "--replay",
+        "--replay-file",
+        dest="replay",
+        metavar="FILE",
+        help="shorthand for --source replay with this recording",
+    )
     g.add_argument("--layout", help="controller layout of layouts.toml (default: as reported)")
     g.add_argument("--seed", type=int, help="scripted source: motion seed")
     g.add_argument("--calibration-file", metavar="JSON", help="where calibrations are stored")
+    g.add_argument("--robot-config", metavar="TOML", help="robot config (default: built-in astro)")
 
 
 def overrides_from(args: argparse.Namespace) -> dict[str, Any]:
@@ -45,8 +52,13 @@ def overrides_from(args: argparse.Namespace) -> dict[str, Any]:
         out["record"] = args.record
     if args.layout:
         out["input"] = {"layout": args.layout}
+    calibration: dict[str, Any] = {}
     if args.calibration_file:
-        out["calibration"] = {"file": args.calibration_file}
+        calibration["file"] = args.calibration_file
+    if args.robot_config:
+        calibration["robot_config"] = args.robot_config
+    if calibration:
+        out["calibration"] = calibration
     return out
 
 
