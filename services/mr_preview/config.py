@@ -3,11 +3,26 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 from astro_teleop.common.config import ConfigError
 from astro_teleop.common.runtime import ServiceBase
 
 TRACKER_NAMES = ("head", "left", "right", "waist")
+
+EnvironmentMap = Literal[
+    "none",
+    "apartment",
+    "city",
+    "dawn",
+    "forest",
+    "lobby",
+    "night",
+    "park",
+    "studio",
+    "sunset",
+    "warehouse",
+]
 
 
 def _default_tracker_frames() -> dict[str, str]:
@@ -38,6 +53,8 @@ class PreviewConfig(ServiceBase):
         tracker_frames: robot frame each virtual tracker starts at, by tracker name
             (``head``, ``left``, ``right``, ``waist``).
         first_person_frame: robot frame the first-person camera rides on (x forward, z up).
+        environment_map: image-based lighting of the page (``none``: plain lights; much faster
+            first frame on software WebGL, ~6 s less on SwiftShader).
     """
 
     host: str = "127.0.0.1"
@@ -57,6 +74,7 @@ class PreviewConfig(ServiceBase):
     stale_after_ms: float = 500.0
     tracker_frames: dict[str, str] = field(default_factory=_default_tracker_frames)
     first_person_frame: str = "head_camera"
+    environment_map: EnvironmentMap = "warehouse"
 
     def __post_init__(self) -> None:
         if not 1 <= self.port <= 65535:

@@ -113,7 +113,7 @@ class RobotPoser:
         """Pose of a robot frame in the base frame."""
         if not self.model.existFrame(frame):
             raise KeyError(f"robot has no frame {frame!r}")
-        M = self.data.oMf[self.model.getFrameId(frame)]
+        M = pin.SE3(self.data.oMf[self.model.getFrameId(frame)])  # a copy, not a view into data
         return M if self._base_inv is None else self.robot.base_placement.actInv(M)
 
 

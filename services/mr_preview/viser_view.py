@@ -38,7 +38,7 @@ log = logging.getLogger("astro_teleop.preview")
 
 ViewMode = Literal["third_person", "first_person"]
 
-THIRD_PERSON_POSITION = np.array([1.7, -1.2, 1.4])
+THIRD_PERSON_POSITION = np.array([1.3, -0.9, 1.2])
 """Third-person camera position in the robot base frame [m]."""
 THIRD_PERSON_LOOK_AT = np.array([0.0, 0.0, 0.6])
 EYE_LOOK_DISTANCE_M = 1.0
@@ -157,6 +157,8 @@ class ViserView:
         self._tracker_valid: dict[str, bool] = {}
 
         server.scene.set_up_direction("+z")
+        env = cfg.environment_map
+        server.scene.configure_environment_map(None if env == "none" else env)
         server.initial_camera.position = tuple(THIRD_PERSON_POSITION)
         server.initial_camera.look_at = tuple(THIRD_PERSON_LOOK_AT)
         server.initial_camera.up = (0.0, 0.0, 1.0)
