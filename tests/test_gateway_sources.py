@@ -192,3 +192,14 @@ def test_create_source_by_name_and_config_errors():
         create_source("scripted", {"inputs": "dmeo"})
     with pytest.raises(ConfigError, match=r"source\.options\.rate_scale: must be > 0"):
         create_source("replay", {"rate_scale": 0.0})
+
+
+def test_a_source_that_cannot_be_imported_is_a_clear_error(monkeypatch):
+    import sys
+
+    from astro_teleop.services.tracker_gateway.sources.base import SOURCES
+
+    monkeypatch.delitem(SOURCES, "openxr", raising=False)
+    monkeypatch.setitem(sys.modules, "astro_teleop.services.tracker_gateway.sources.openxr", None)
+    with pytest.raises(TrackerSourceError, match="tracker source 'openxr' cannot be loaded"):
+        create_source("openxr", {})

@@ -13,7 +13,11 @@ from collections.abc import Mapping
 from typing import Any
 
 from astro_teleop.common.config import ConfigError, from_mapping
-from astro_teleop.services.tracker_gateway.sources.base import SOURCES, TrackerSource
+from astro_teleop.services.tracker_gateway.sources.base import (
+    SOURCES,
+    TrackerSource,
+    TrackerSourceError,
+)
 
 KNOWN_SOURCES = ("scripted", "replay", "webxr", "openxr")
 """Source names; module ``sources/<name>.py`` registers each."""
@@ -28,7 +32,12 @@ def source_config(name: str, options: Mapping[str, Any]) -> Any:
             f"unknown tracker source {name!r}; valid choices: {', '.join(KNOWN_SOURCES)}",
         )
     if name not in SOURCES:
-        importlib.import_module(f"{__name__}.{name}")
+        try:
+            importlib.import_module(f"{__name__}.{name}")
+        except ImportError as exc:
+            raise TrackerSourceError(
+                f"tracker source {name!r} cannot be loaded ({exc}); is its dependency installed?"
+            ) from exc
     if name not in SOURCES:
         raise ConfigError("source.type", f"module sources/{name}.py did not register {name!r}")
     config_cls, _ = SOURCES[name]
