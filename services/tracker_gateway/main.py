@@ -66,14 +66,19 @@ def run(args: argparse.Namespace) -> int:
     setup_logging(args.log_level)
     from astro_teleop.services.tracker_gateway.config import GatewayConfig
     from astro_teleop.services.tracker_gateway.gateway import TrackerGateway
+    from astro_teleop.services.tracker_gateway.sources import create_source
     from astro_teleop.services.tracker_gateway.sources.base import TrackerSourceError
 
     try:
         config = load_toml(GatewayConfig, args.config, overrides_from(args))
-        gateway = TrackerGateway(config)
+        source = create_source(config.source.type, config.source.options)
+        gateway = TrackerGateway(config, source=source)
     except ConfigError as exc:
         log.error("configuration error: %s", exc)
         return 2
+    except TrackerSourceError as exc:
+        log.error("tracker source failed: %s", exc)
+        return 1
     with shutdown_event() as stop:
         try:
             gateway.run(stop)
