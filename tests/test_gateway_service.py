@@ -169,6 +169,12 @@ def test_bad_config_names_the_key_and_the_valid_choices(tmp_path):
     assert (
         "source.type" in r.stderr and "valid choices: scripted, replay, webxr, openxr" in r.stderr
     )
+    bad.write_text("[source.options]\nsead = 3\n")
+    r = subprocess.run(
+        [*CLI, "gateway", "-c", str(bad)], capture_output=True, text=True, timeout=30
+    )
+    assert r.returncode == 2
+    assert "source.options.sead: unknown key; valid keys:" in r.stderr
 
 
 def test_gateway_help_runs():
