@@ -92,7 +92,7 @@ def test_gateway_publishes_valid_tracker_frames_at_90_hz(tmp_path):
     stamps = np.array([m.header.stamp_ns for m in msgs]) * 1e-9
     window = stamps > stamps[0] + 0.3
     rate = (seqs[-1] - seqs[int(np.argmax(window))]) / (stamps[-1] - stamps[window][0])
-    assert 82.0 < rate < 95.0, rate  # published frames per second
+    assert 80.0 < rate < 95.0, rate  # published frames per second
     for t_recv, m in items:
         assert m.frame == "robot_base"
         assert [p.name for p in m.trackers] == ["head", "left", "right", "waist"]

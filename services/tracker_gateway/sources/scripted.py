@@ -69,7 +69,7 @@ _RANGES: dict[str, tuple[tuple[float, float, float], tuple[float, float, float]]
 }
 _FREQ_RANGE_HZ = (0.05, 0.35)
 _N_SINES = 3
-MAX_CATCH_UP = 2
+MAX_CATCH_UP = 4
 """Most sample periods a late reader catches up on at once; beyond, samples are skipped."""
 
 InputScript = Literal["demo", "calibrate_only", "none"]
