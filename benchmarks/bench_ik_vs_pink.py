@@ -14,9 +14,11 @@ SelfCollisionBarrier over all checked pairs, solver piqp. Differences pink canno
 its tasks move all joints (no per-task joint sets), its costs are in the frame's local axes,
 its barrier is a CBF inequality rather than a cost.
 
+The two runs are interleaved step by step so that both see the same machine load.
+
 Run:  python benchmarks/bench_ik_vs_pink.py [--steps 1500] [--dt 0.004]
-Prints per-step median and p99 [ms] for both, their ratio, and the minimum signed distance
-[m] each reached over the run (evaluated on the same checked pairs).
+Prints per-step median and p99 [ms] for both, their ratio, the minimum signed distance each
+reached over the run (same checked pairs) and, for context, the mean palm-to-target distance.
 """
 
 from __future__ import annotations
@@ -25,12 +27,16 @@ import argparse
 import gc
 import math
 import time
+from collections.abc import Generator
 
 import numpy as np
 import pinocchio as pin
 
 from astro_teleop.common.robot_model import RobotModel, builtin_robot_config, load_robot
 from astro_teleop.services.ik_server.ik import TeleopIk
+
+Run = Generator[None, None, dict]
+"""A closed-loop run: one control step per ``next()``, the results dict when exhausted."""
 
 
 def _smooth(t: float) -> float:
@@ -83,12 +89,25 @@ def scripted_targets(start: dict[str, pin.SE3], t_s: float, period_s: float) -> 
     }
 
 
-def run_teleop_ik(robot: RobotModel, steps: int, dt_s: float, period_s: float) -> dict:
-    """Closed-loop run of TeleopIk; per-step times [s] and min signed distance [m]."""
+def _hand_error_m(ik: TeleopIk, q: np.ndarray, targets: dict[str, pin.SE3]) -> float:
+    """Mean distance [m] of the two palms from their targets (tracking, for context)."""
+    poses = ik.task_poses(q)
+    return float(
+        np.mean(
+            [
+                np.linalg.norm(poses[h].translation - targets[h].translation)
+                for h in ("left_hand", "right_hand")
+            ]
+        )
+    )
+
+
+def run_teleop_ik(robot: RobotModel, steps: int, dt_s: float, period_s: float) -> Run:
+    """Closed-loop run of TeleopIk, one step per ``next()``; returns times [s], min distance [m]."""
     ik = TeleopIk(robot, dt_s=dt_s)
     q = robot.q_neutral.copy()
     start = ik.task_poses(q)
-    times, min_d = [], math.inf
+    times, min_d, hand_errors = [], math.inf, []
     for k in range(steps):
         targets = scripted_targets(start, k * dt_s, period_s)
         t0 = time.perf_counter()
@@ -96,11 +115,18 @@ def run_teleop_ik(robot: RobotModel, steps: int, dt_s: float, period_s: float) -
         times.append(time.perf_counter() - t0)
         q = out.q_next
         min_d = min(min_d, float(ik.pair_distances(q).min()))
-    return {"times": np.array(times), "min_distance_m": min_d, "failures": ik.failures}
+        hand_errors.append(_hand_error_m(ik, q, targets))
+        yield
+    return {
+        "times": np.array(times),
+        "min_distance_m": min_d,
+        "failures": ik.failures,
+        "hand_error_m": float(np.mean(hand_errors)),
+    }
 
 
-def run_pink(robot: RobotModel, steps: int, dt_s: float, period_s: float) -> dict:
-    """Closed-loop run of pink on the same problem; per-step times [s] and min distance [m]."""
+def run_pink(robot: RobotModel, steps: int, dt_s: float, period_s: float) -> Run:
+    """Closed-loop run of pink on the same problem, one step per ``next()``."""
     import pink
     from pink.barriers import SelfCollisionBarrier
     from pink.exceptions import NoSolutionFound
@@ -146,7 +172,7 @@ def run_pink(robot: RobotModel, steps: int, dt_s: float, period_s: float) -> dic
     # was infeasible in most steps of this script and the robot ended in collision.
     barrier = SelfCollisionBarrier(n_collision_pairs=len(geom_model.collisionPairs), d_min=0.0)
     limits = [ConfigurationLimit(model), VelocityLimit(model, robot.v_max)]
-    times, min_d, failures = [], math.inf, 0
+    times, min_d, failures, hand_errors = [], math.inf, 0, []
     for k in range(steps):
         targets = scripted_targets(start, k * dt_s, period_s)
         t0 = time.perf_counter()
@@ -169,7 +195,14 @@ def run_pink(robot: RobotModel, steps: int, dt_s: float, period_s: float) -> dic
         q = pin.integrate(model, q, velocity * dt_s)
         times.append(time.perf_counter() - t0)
         min_d = min(min_d, float(ik.pair_distances(q).min()))
-    return {"times": np.array(times), "min_distance_m": min_d, "failures": failures}
+        hand_errors.append(_hand_error_m(ik, q, targets))
+        yield
+    return {
+        "times": np.array(times),
+        "min_distance_m": min_d,
+        "failures": failures,
+        "hand_error_m": float(np.mean(hand_errors)),
+    }
 
 
 def main() -> None:
@@ -183,12 +216,25 @@ def main() -> None:
         f"robot {robot.config.name}: {robot.nv} DoF, {len(robot.collision_pairs)} collision "
         f"pairs, {len(robot.config.tasks)} tasks, {args.steps} steps at dt = {args.dt * 1e3:g} ms"
     )
+    # Interleaved step by step, so both see the same machine load (these VMs are shared).
+    runs = [
+        run_teleop_ik(robot, args.steps, args.dt, args.period),
+        run_pink(robot, args.steps, args.dt, args.period),
+    ]
+    results: list[dict] = [{}, {}]
     gc.disable()
     try:
-        ours = run_teleop_ik(robot, args.steps, args.dt, args.period)
-        theirs = run_pink(robot, args.steps, args.dt, args.period)
+        while not all(results):
+            for i, run in enumerate(runs):
+                if results[i]:
+                    continue
+                try:
+                    next(run)
+                except StopIteration as done:
+                    results[i] = done.value
     finally:
         gc.enable()
+    ours, theirs = results
     rows = []
     for name, res in (("astro-teleop TeleopIk", ours), ("pink 4.4", theirs)):
         t_ms = res["times"] * 1e3
@@ -196,7 +242,7 @@ def main() -> None:
         print(
             f"{name:22s} median {np.median(t_ms):6.3f} ms   p99 {np.percentile(t_ms, 99):6.3f} ms"
             f"   min signed distance {res['min_distance_m'] * 1e3:7.2f} mm"
-            f"   failures {res['failures']}"
+            f"   mean hand error {res['hand_error_m'] * 1e3:6.1f} mm   failures {res['failures']}"
         )
     print(
         f"ratio pink/ours: median {rows[1][1] / rows[0][1]:.1f}x,"
