@@ -46,6 +46,13 @@ TaskType = Literal["pose", "orientation", "position_axis", "yaw", "posture"]
   target and is active every step.
 """
 
+TrackerChoice = Literal["", "head", "left", "right", "waist"]
+"""Trackers a task can follow: the wire names of ``TrackerPose.name`` ("" for ``posture``)."""
+
+OperatorGroup = Literal["", "left_arm", "right_arm", "head", "torso"]
+"""Operator joint sets (``OperatorState.engaged_sets``) a tracker-driven task belongs to: the
+operator clutches them in and out as a whole."""
+
 _ROBOTS_DIR = Path(__file__).resolve().parent / "robots"
 
 
@@ -59,8 +66,11 @@ class TaskConfig:
     """Name of the joint set (key of ``joint_sets``) the task may move; others get zero columns."""
     frame: str = ""
     """Frame whose pose is controlled (unused by ``posture``)."""
-    tracker: str = ""
-    """Tracker whose calibrated pose is the target ("" for ``posture``)."""
+    tracker: TrackerChoice = ""
+    """Tracker whose calibrated pose is the target: ``head`` (headset), ``left`` / ``right``
+    (controllers), ``waist`` ("" for ``posture``)."""
+    group: OperatorGroup = ""
+    """Operator joint set that engages this task (required when ``tracker`` is set)."""
     weight: float = 1.0
     """Task weight ``w_i`` [cost / (task unit/s)^2]; for ``pose`` it weighs the position rows."""
     orientation_weight: float = 1.0
@@ -83,6 +93,10 @@ class TaskConfig:
                 raise ConfigError(name, f"must be > 0, got {getattr(self, name)}")
         if self.type != "posture" and not self.frame:
             raise ConfigError("frame", f"required for task type {self.type!r}")
+        if self.tracker and not self.group:
+            raise ConfigError(
+                "group", "required with a tracker; valid choices: left_arm, right_arm, head, torso"
+            )
 
 
 @dataclass

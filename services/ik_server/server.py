@@ -46,28 +46,33 @@ OPERATOR_GROUPS = ("left_arm", "right_arm", "head", "torso")
 
 
 def task_bindings(robot: RobotModel, clutch_groups: dict[str, list[str]]) -> list[TaskBinding]:
-    """One binding per robot task: its tracker (robot config) and its operator group.
+    """One binding per tracker-driven robot task: its tracker and its operator joint set.
 
-    ``clutch_groups`` (IK server config) overrides the groups named in the robot config.
+    The robot config names both (``tasks.<name>.tracker`` / ``.group``); ``clutch_groups`` (IK
+    server config) may regroup tasks. Tasks without a tracker (posture) are always active.
     """
-    tasks = robot.config.tasks
+    tasks = {name: t for name, t in robot.config.tasks.items() if t.tracker}
     group_of: dict[str, str] = {name: t.group for name, t in tasks.items()}
     for group, names in clutch_groups.items():
         if group not in OPERATOR_GROUPS:
-            raise ConfigError(
-                f"clutch_groups.{group}",
-                f"unknown joint set; valid choices: {', '.join(OPERATOR_GROUPS)}",
-            )
+            raise ConfigError(f"clutch_groups.{group}",
+                              f"unknown joint set; valid choices: {', '.join(OPERATOR_GROUPS)}")
         for name in names:
             if name not in tasks:
-                raise ConfigError(
-                    f"clutch_groups.{group}",
-                    f"unknown task {name!r}; valid tasks: {', '.join(tasks)}",
-                )
+                raise ConfigError(f"clutch_groups.{group}",
+                                  f"unknown task {name!r}; valid tasks: {', '.join(tasks)}")
             group_of[name] = group
-    return [
-        TaskBinding(task=name, tracker=t.tracker, group=group_of[name]) for name, t in tasks.items()
-    ]
+    return [TaskBinding(task=name, tracker=t.tracker, group=group_of[name])
+            for name, t in tasks.items()]
+
+
+def hand_tasks(robot: RobotModel) -> tuple[str, str] | None:
+    """(left, right) hand task names for the hand-offset lock, if the robot has both."""
+    hands = robot.config.hands
+    left, right = hands.get("left"), hands.get("right")
+    if left is None or right is None or not left.task or not right.task:
+        return None
+    return left.task, right.task
 
 
 @dataclass
@@ -88,8 +93,7 @@ class IkServer:
         self.dt_s = 1.0 / config.rate_hz
         self.ik = TeleopIk(robot, dt_s=self.dt_s)
         self.bindings = task_bindings(robot, config.clutch_groups)
-        hands = robot.config.hand_tasks
-        self.shaper = TargetShaper(self.bindings, tuple(hands) if hands else None)
+        self.shaper = TargetShaper(self.bindings, hand_tasks(robot))
         self.grasp_types = list(robot.config.grasp_types)
         self.drops = DropCounter()
         names = list(robot.joint_names)
