@@ -40,7 +40,6 @@ def run(args: argparse.Namespace) -> int:
     from astro_teleop.common.config import ConfigError, load_toml
     from astro_teleop.common.runtime import setup_logging, shutdown_event
     from astro_teleop.services.mr_preview.config import PreviewConfig
-    from astro_teleop.services.mr_preview.preview import MrPreview
 
     setup_logging(args.log_level)
     try:
@@ -48,6 +47,8 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         log.error("%s", exc)
         return 2
+    from astro_teleop.services.mr_preview.preview import MrPreview  # pinocchio, viser
+
     preview = MrPreview(cfg)
     with shutdown_event() as stop:
         if args.virtual_trackers:

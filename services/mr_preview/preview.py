@@ -44,7 +44,7 @@ class MrPreview:
 
     Attributes (for tests and embedding): ``server`` and ``view`` once ``ready`` is set,
     ``virtual`` (virtual tracker state), ``drops`` (malformed inbound messages by reason),
-    ``latency`` (``joint_state``/``ik_preview`` transport age, ``render_update`` cost and
+    ``latency`` (``bridge->preview``/``ik->preview`` transport age, ``render_update`` cost and
     ``render_age``, all [ms]), ``virtual_frames`` (tracker frames published).
     """
 
@@ -73,13 +73,13 @@ class MrPreview:
             JointState,
             self.drops,
             validate=self.builder.validate_joint_state,
-            on_message=self._age("joint_state"),
+            on_message=self._age("bridge->preview"),
         )
         self.ik_preview: Inbox[IkPreview] = Inbox(
             IkPreview,
             self.drops,
             validate=self.builder.validate_ik_preview,
-            on_message=self._age("ik_preview"),
+            on_message=self._age("ik->preview"),
         )
         self.trackers: Inbox[TrackerFrame] = Inbox(
             TrackerFrame, self.drops, validate=self.builder.validate_trackers

@@ -45,6 +45,8 @@ EYE_LOOK_DISTANCE_M = 1.0
 TRACKER_AXES_M = 0.12
 NEAR_INFLATE = 1.04
 """Highlighted collision shapes are drawn this much larger so they show over the ghost [1]."""
+GHOST_INFLATE = 1.015
+"""The ghost is drawn this much larger so it does not z-fight the measured robot [1]."""
 
 
 class _BatchedLayer:
@@ -91,6 +93,7 @@ class _BatchedLayer:
                 m.faces,
                 color=m.rgb if rgb is None else rgb,
                 opacity=opacity,
+                scale=scale,
                 cast_shadow=False,
                 receive_shadow=False,
             )
