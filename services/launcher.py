@@ -14,7 +14,9 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 log = logging.getLogger("astro_teleop.up")
 
@@ -98,6 +100,15 @@ def child_commands(args: argparse.Namespace, endpoint: str) -> dict[str, list[st
         cmds["preview"].append("--virtual-trackers")
     else:
         gateway = [*base, "gateway", *common, "--source", args.source]
+        if args.source == "scripted":
+            # The demo operator calibrates itself; keep that away from a real operator's file.
+            gateway += [
+                "--calibration-file",
+                str(
+                    Path(tempfile.gettempdir())
+                    / f"astro-teleop-demo-calibration-{os.getpid()}.json"
+                ),
+            ]
         if args.source == "replay":
             if not args.replay_file:
                 raise SystemExit("--source replay needs --replay-file")
