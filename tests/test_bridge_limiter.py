@@ -8,7 +8,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from astro_teleop.services.robot_bridge.limiter import MotionLimiter, stopping_speed
+from astro_teleop.services.robot_bridge.limiter import (
+    MotionLimiter,
+    limit_envelope,
+    stopping_speed,
+)
 from astro_teleop.services.robot_bridge.spec import RobotSpec
 
 TINY = RobotSpec(
@@ -44,15 +48,17 @@ target_strategy = st.one_of(
 @given(
     targets=st.lists(target_strategy, min_size=1, max_size=8),
     hold_steps=st.integers(1, 40),
-    dt_ms=st.sampled_from([1.0, 2.0, 4.0]),
+    dt_ms=st.sampled_from([1.0, 2.0]),
 )
 def test_limits_hold_for_adversarial_targets(
     targets: list[np.ndarray | None], hold_steps: int, dt_ms: float
 ) -> None:
-    limiter = MotionLimiter(TINY)
+    """Random targets (beyond the limits too) and brakes, with steps of irregular length."""
+    limiter = MotionLimiter(TINY, max_dt_s=0.005)
     limiter.reset(TINY.q_neutral)
     seq = [t for t in targets for _ in range(hold_steps)]
-    run(limiter, seq, [dt_ms * 1e-3] * len(seq))
+    dts = [dt_ms * 1e-3 * (0.2 + 1.8 * ((k * 7919) % 13) / 12) for k in range(len(seq))]
+    run(limiter, seq, dts)
 
 
 def test_steps_converge_without_overshoot_at_the_limits() -> None:
@@ -107,8 +113,8 @@ def test_moving_towards_a_limit_brakes_in_time() -> None:
     """Commanded far beyond the upper limit at full speed: it stops at the limit, not past."""
     limiter = MotionLimiter(TINY)
     limiter.reset(TINY.q_lower, v=TINY.v_max)
-    run(limiter, [np.full(3, 100.0)] * 600, [0.002] * 600)
-    np.testing.assert_allclose(limiter.q, TINY.q_upper, atol=1e-9)
+    run(limiter, [np.full(3, 100.0)] * 1000, [0.002] * 1000)
+    np.testing.assert_allclose(limiter.q, TINY.q_upper, atol=1e-6)
 
 
 def test_stopping_speed_matches_the_discrete_stop() -> None:
@@ -125,3 +131,24 @@ def test_dt_must_be_positive() -> None:
     limiter.reset(TINY.q_neutral)
     with pytest.raises(ValueError, match="dt_s"):
         limiter.step(0.0, TINY.q_neutral)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    d=st.floats(0.0, 3.0),
+    frac=st.floats(0.0, 1.0),
+    dt=st.floats(1e-4, 0.02),
+    dt_next=st.floats(1e-4, 0.02),
+    a=st.floats(0.5, 50.0),
+)
+def test_limit_envelope_never_needs_more_than_a_max(
+    d: float, frac: float, dt: float, dt_next: float, a: float
+) -> None:
+    """From any speed within the envelope, the next step (of any length) can decelerate by
+    at most a_max and still be within the envelope, and the limit is not crossed."""
+    acc = np.array([a])
+    v = frac * limit_envelope(np.array([d]), acc, dt)
+    d_next = d - v * dt
+    assert d_next >= -1e-12
+    v_next = np.maximum(v - a * dt_next, 0.0)
+    assert v_next <= limit_envelope(d_next, acc, dt_next) + 1e-9

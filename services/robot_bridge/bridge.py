@@ -94,7 +94,9 @@ class RobotBridge:
             GraspCommand, self.grasp_drops, validate=self.validator.grasp_command
         )
         self.watchdog = Watchdog(config.watchdog_timeout_ms)
-        self.limiter = MotionLimiter(self.spec)
+        period_s = 1.0 / config.rate_hz
+        self._dt_range_s = (0.1 * period_s, MAX_DT_PERIODS * period_s)
+        self.limiter = MotionLimiter(self.spec, max_dt_s=self._dt_range_s[1])
         self.latency = LatencyStats()
         self.driver = make_driver(config.driver.type, config.driver.parsed, self.spec)
         self.header = SequenceCounter(f"{SERVICE}/{config.network.instance}")
@@ -117,6 +119,8 @@ class RobotBridge:
         self._fault = ""
         self._max_tracking_error_rad = 0.0
         self._names = list(self.spec.joint_names)
+        self._last_tick_ns: int | None = None
+        self._wall_offset_ns = 0
 
     # ------------------------------------------------------------------ running
 
@@ -168,17 +172,11 @@ class RobotBridge:
     def _loop(self, stop: threading.Event, state_pub: Publisher, diag_pub: Publisher) -> None:
         loop = RateLoop(self.config.rate_hz, stop)
         self._rate = loop.rate
-        period_s = loop.period_s
         diag_period_s = 1.0 / self.config.diagnostics_rate_hz
         next_diag = time.perf_counter() + diag_period_s
-        wall_offset_ns = now_ns() - time.monotonic_ns()
-        last_ns = time.monotonic_ns() - int(period_s * 1e9)
         while not stop.is_set():
             t0 = time.perf_counter()
-            t_ns = time.monotonic_ns()
-            dt_s = min(max((t_ns - last_ns) * 1e-9, 0.1 * period_s), MAX_DT_PERIODS * period_s)
-            last_ns = t_ns
-            self.step(dt_s, t_ns + wall_offset_ns)
+            self.step(*self._clock())
             self._publish_state(state_pub)
             self.latency.add("tick", (time.perf_counter() - t0) * 1e3)
             self.started.set()
@@ -195,18 +193,23 @@ class RobotBridge:
         loop = RateLoop(self.config.rate_hz, never)
         horizon_s = float(np.max(self.spec.v_max / self.spec.a_max)) + 0.1
         deadline = time.perf_counter() + horizon_s
-        wall_offset_ns = now_ns() - time.monotonic_ns()
-        last_ns = time.monotonic_ns() - int(loop.period_s * 1e9)
         while not self.limiter.at_rest and time.perf_counter() < deadline:
-            t_ns = time.monotonic_ns()
-            dt_s = (t_ns - last_ns) * 1e-9
-            dt_s = min(max(dt_s, 0.1 * loop.period_s), MAX_DT_PERIODS * loop.period_s)
-            last_ns = t_ns
-            self.step(dt_s, t_ns + wall_offset_ns, brake=True)
+            self.step(*self._clock(), brake=True)
             self._publish_state(state_pub)
             loop.tick()
 
     # ------------------------------------------------------------------ one tick
+
+    def _clock(self) -> tuple[float, int]:
+        """This tick's time step [s] (clamped) and time [wall-clock ns, monotonic-derived]."""
+        t_ns = time.monotonic_ns()
+        if self._last_tick_ns is None:
+            self._wall_offset_ns = now_ns() - t_ns
+            self._last_tick_ns = t_ns - int(1e9 / self.config.rate_hz)
+        lo, hi = self._dt_range_s
+        dt_s = min(max((t_ns - self._last_tick_ns) * 1e-9, lo), hi)
+        self._last_tick_ns = t_ns
+        return dt_s, t_ns + self._wall_offset_ns
 
     def step(self, dt_s: float, t_tick_ns: int | None = None, brake: bool = False) -> None:
         """Read the state, run the safety layer and send one setpoint to the driver.

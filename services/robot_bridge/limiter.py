@@ -10,8 +10,10 @@ command (or brakes it to rest when there is none) in discrete steps of ``dt``:
 
 The desired velocity is the command's feed-forward velocity plus a braking-aware correction
 towards the commanded position, ``sign(e) v_stop(|e|)``, clipped to ``±v_max`` and to the
-braking envelope of each position limit. ``v_stop(d)`` is the largest speed from which the
-discrete scheme above stops within exactly a distance ``d`` decelerating at most at ``a``: the
+braking envelope of each position limit.
+
+``v_stop(d)`` (towards a target) is the largest speed from which the discrete scheme above
+stops within exactly a distance ``d`` decelerating at most at ``a`` with a constant ``dt``: the
 stop from ``v`` moves ``v dt, (v - a dt) dt, ...`` for ``n + 1`` steps, ``n = floor(v / (a dt))``,
 so ``D(v) = dt ((n + 1) v - a dt n (n + 1) / 2)``, piecewise linear in ``v``; its inverse is
 
@@ -21,12 +23,23 @@ so ``D(v) = dt ((n + 1) v - a dt n (n + 1) / 2)``, piecewise linear in ``v``; it
     v_{stop}(d) = \frac{d / dt + a\,dt\,n (n + 1) / 2}{n + 1}
 
 (``m`` solves ``a dt^2 m (m + 1) / 2 = d``; for ``d < a dt^2`` this is ``d / dt``, a deadbeat
-last step). Following ``v_stop`` lands exactly on the target or limit. So a command step of
-any size, a resumed command far from the current position or a command at a limit never
-makes the reference jump: ``|v| <= v_max``, ``|dv/dt| <= a_max`` and
-``q_lower <= q <= q_upper`` hold at every step. Position limits take precedence: if the
-envelope ever demands a harder stop than ``a_max`` (only with a much longer ``dt`` than the
-previous step), the position limit wins, and ``q`` is clipped as a last guard.
+last step), so a target is reached exactly, at rest. This bound is only applied to the
+desired velocity: with steps of varying length it may ask for a harder stop than ``a`` allows,
+and the acceleration clip wins (a target is then overshot by a hair, then reached).
+
+The position limits' envelope must hold for steps of any length, so it keeps, after this
+step, room to stop in continuous time: ``v dt + v^2 / (2 a) <= d``, i.e.
+
+.. math::
+
+    v_{env}(d) = \sqrt{(a\,dt)^2 + 2\,a\,d} - a\,dt
+
+From ``v <= v_{env}`` the next step can always take ``v - a dt'`` for any ``dt'``, so the
+envelope never demands more than ``a_max``, and ``q`` never crosses a limit (it approaches it
+in a few steps once within ``a dt^2``). Hence ``|v| <= v_max``, ``|dv/dt| <= a_max`` and
+``q_lower <= q <= q_upper`` at every step, whatever the commands (steps of any size, a resumed
+command far from the current position, commands at or beyond a limit); ``q`` is also clipped
+as a last guard.
 """
 
 from __future__ import annotations
@@ -39,7 +52,7 @@ from astro_teleop.services.robot_bridge.spec import RobotSpec
 def stopping_speed(distance: np.ndarray, accel: np.ndarray, dt_s: float) -> np.ndarray:
     """Largest speed [rad/s] that stops within ``distance`` >= 0 [rad] at ``accel`` [rad/s^2].
 
-    Exact for the discrete scheme of this module with time step ``dt_s`` [s] (see above).
+    Exact for the discrete scheme of this module with a constant time step ``dt_s`` [s].
     """
     d = np.maximum(distance, 0.0)
     step = accel * dt_s * dt_s
@@ -48,14 +61,28 @@ def stopping_speed(distance: np.ndarray, accel: np.ndarray, dt_s: float) -> np.n
     return (d / dt_s + accel * dt_s * n * (n + 1.0) / 2.0) / (n + 1.0)
 
 
+def limit_envelope(distance: np.ndarray, accel: np.ndarray, dt_s: float) -> np.ndarray:
+    """Largest speed [rad/s] for this step of ``dt_s`` [s] that still leaves room to stop
+    before a limit ``distance`` >= 0 [rad] away at ``accel`` [rad/s^2], for any later steps."""
+    adt = accel * dt_s
+    return np.sqrt(adt * adt + 2.0 * accel * np.maximum(distance, 0.0)) - adt
+
+
 class MotionLimiter:
     """The reference trajectory sent to the driver, limited in velocity and acceleration.
+
+    Args:
+        spec: the robot's limits.
+        max_dt_s: longest step [s]; longer ones are shortened to it (the reference then lags).
 
     Call :meth:`reset` with the measured state before the first :meth:`step`.
     """
 
-    def __init__(self, spec: RobotSpec) -> None:
+    def __init__(self, spec: RobotSpec, max_dt_s: float = 0.02) -> None:
+        if not max_dt_s > 0.0:
+            raise ValueError(f"max_dt_s must be > 0, got {max_dt_s}")
         self.spec = spec
+        self.max_dt_s = max_dt_s
         self.q = spec.q_neutral.copy()
         self.v = np.zeros(spec.n)
         self.initialised = False
@@ -82,7 +109,7 @@ class MotionLimiter:
         """Advance the reference by ``dt_s`` [s] towards ``q_target`` [rad], or brake to rest.
 
         Args:
-            dt_s: time step [s], > 0.
+            dt_s: time step [s], > 0 (longer steps count as ``max_dt_s``).
             q_target: commanded positions [rad], robot order; None brakes to a hold.
             v_target: commanded feed-forward velocities [rad/s] (None: zero).
 
@@ -91,6 +118,7 @@ class MotionLimiter:
         """
         if not dt_s > 0.0:
             raise ValueError(f"dt_s must be > 0, got {dt_s}")
+        dt_s = min(dt_s, self.max_dt_s)
         s = self.spec
         q, v = self.q, self.v
         if q_target is None:
@@ -100,8 +128,8 @@ class MotionLimiter:
             v_ff = np.zeros(s.n) if v_target is None else np.asarray(v_target, dtype=float)
             v_ff = np.clip(v_ff, -s.v_max, s.v_max)
             v_des = v_ff + np.sign(e) * stopping_speed(np.abs(e), s.a_max, dt_s)
-        v_up = stopping_speed(s.q_upper - q, s.a_max, dt_s)
-        v_down = stopping_speed(q - s.q_lower, s.a_max, dt_s)
+        v_up = limit_envelope(s.q_upper - q, s.a_max, dt_s)
+        v_down = limit_envelope(q - s.q_lower, s.a_max, dt_s)
         v_hi = np.minimum(s.v_max, v_up)
         v_lo = -np.minimum(s.v_max, v_down)
         dv_max = s.a_max * dt_s
