@@ -130,44 +130,44 @@ class RobotBridge:
         Raises:
             DriverUnavailableError: the driver cannot connect (the message says why).
         """
-        if self._session is not None:
-            self._serve(self._session, stop)
-            return
-        with open_session(self.config.zenoh) as session:
-            self._serve(session, stop)
+        with self.driver:  # first: a driver that cannot connect fails before any networking
+            if self._session is not None:
+                self._serve(self._session, stop)
+            else:
+                with open_session(self.config.zenoh) as session:
+                    self._serve(session, stop)
+        log.info("bridge stopped")
 
     def _serve(self, session: zenoh.Session, stop: threading.Event) -> None:
-        with self.driver:
-            keys = self.keys
-            subs = [
-                session.declare_subscriber(keys.joint_command, self.commands.on_sample),
-                session.declare_subscriber(keys.grasp_command, self.grasp_commands.on_sample),
-            ]
-            token = session.liveliness().declare_token(keys.alive(SERVICE))
-            state_pub = Publisher(session, keys.joint_state)
-            diag_pub = Publisher(session, keys.diagnostics(SERVICE), express=False)
-            log.info(
-                "bridge up: driver %s, %d joints, %.0f Hz, watchdog %.0f ms, on %s",
-                self.driver.name,
-                self.spec.n,
-                self.config.rate_hz,
-                self.config.watchdog_timeout_ms,
-                keys.root,
-            )
-            try:
-                self._loop(stop, state_pub, diag_pub)
-                self._brake_to_rest(state_pub)
-                self.driver.hold()
-                self.mode = "disconnected"
-                self._publish_state(state_pub)
-                diag_pub.put(self.diagnostics())
-            finally:
-                for sub in subs:
-                    sub.undeclare()
-                token.undeclare()
-                state_pub.undeclare()
-                diag_pub.undeclare()
-        log.info("bridge stopped")
+        keys = self.keys
+        subs = [
+            session.declare_subscriber(keys.joint_command, self.commands.on_sample),
+            session.declare_subscriber(keys.grasp_command, self.grasp_commands.on_sample),
+        ]
+        token = session.liveliness().declare_token(keys.alive(SERVICE))
+        state_pub = Publisher(session, keys.joint_state)
+        diag_pub = Publisher(session, keys.diagnostics(SERVICE), express=False)
+        log.info(
+            "bridge up: driver %s, %d joints, %.0f Hz, watchdog %.0f ms, on %s",
+            self.driver.name,
+            self.spec.n,
+            self.config.rate_hz,
+            self.config.watchdog_timeout_ms,
+            keys.root,
+        )
+        try:
+            self._loop(stop, state_pub, diag_pub)
+            self._brake_to_rest(state_pub)
+            self.driver.hold()
+            self.mode = "disconnected"
+            self._publish_state(state_pub)
+            diag_pub.put(self.diagnostics())
+        finally:
+            for sub in subs:
+                sub.undeclare()
+            token.undeclare()
+            state_pub.undeclare()
+            diag_pub.undeclare()
 
     def _loop(self, stop: threading.Event, state_pub: Publisher, diag_pub: Publisher) -> None:
         loop = RateLoop(self.config.rate_hz, stop)
