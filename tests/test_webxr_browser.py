@@ -121,10 +121,19 @@ class EmulatedHeadset:
                 self.proc.wait(5.0)
 
 
-@pytest.fixture
+@pytest.fixture(scope="module")
 def webxr() -> Iterator[WebXRSource]:
     with WebXRSource(WebXRConfig(host="127.0.0.1", port=0)) as src:
         yield src
+
+
+@pytest.fixture(scope="module")
+def headset(webxr: WebXRSource) -> Iterator[EmulatedHeadset]:
+    """One browser for the source-level tests (a Chromium launch costs seconds); the takeover
+    test, which hands the session to a second page, runs last."""
+    h = EmulatedHeadset(webxr.url)
+    yield h
+    h.close()
 
 
 @pytest.fixture
@@ -164,9 +173,8 @@ def grip_position_zup(p_xr: list[float], offset_cm: list[float]) -> np.ndarray:
 
 
 def test_emulated_quest_streams_poses_and_buttons_and_shows_the_status(
-    webxr: WebXRSource, headset_factory: Any
+    webxr: WebXRSource, headset: EmulatedHeadset
 ) -> None:
-    headset = headset_factory(webxr.url)
     assert headset.ready["ref_space"] == "local-floor"
     offsets = headset.cmd(cmd="grip_offsets")
 
@@ -207,7 +215,11 @@ def test_emulated_quest_streams_poses_and_buttons_and_shows_the_status(
     headset.cmd(cmd="axes", side="left", id="thumbstick", x=-0.75, y=-1.0)
     s = wait_sample(
         webxr,
-        lambda s: s.controllers["right"].buttons.get("a") and s.controllers["left"].buttons["grip"],
+        lambda s: (
+            s.controllers["right"].buttons.get("a")
+            and s.controllers["left"].buttons["grip"]
+            and s.controllers["left"].axes["thumbstick_x"] != 0.0
+        ),
     )
     assert s.controllers["right"].buttons["trigger"] and s.controllers["right"].axes["trigger"] == 1
     assert not s.controllers["right"].buttons["b"]
@@ -244,15 +256,23 @@ def test_emulated_quest_streams_poses_and_buttons_and_shows_the_status(
     )
 
 
-def test_second_page_is_refused_and_told_why(webxr: WebXRSource, headset_factory: Any) -> None:
-    first = headset_factory(webxr.url)
-    second = headset_factory(webxr.url)
-    assert first.ready["ready"] and not first.ready["refused"]
-    assert not second.ready["ready"]
-    assert "another operator page" in second.ready["refused"]
-    assert "REFUSED" in second.ready["dom_status"]  # shown to the operator, with the reason
-    assert webxr.status()["refused"] == 1 and webxr.status()["takeovers"] == 0
+def test_second_page_is_refused_until_it_explicitly_takes_over(
+    webxr: WebXRSource, headset: EmulatedHeadset
+) -> None:
+    second = headset.cmd(cmd="open_page")  # another tab/headset opening the page
+    assert not second["connected"]
+    assert "another operator page" in second["refused"]
+    assert "REFUSED" in second["dom_status"] and second["takeover_visible"]
+    st = webxr.status()
+    assert st["refused"] == 1 and st["takeovers"] == 0
     wait_sample(webxr, lambda s: "head" in s.poses)  # the first page still streams
+
+    headset.cmd(cmd="click", page=1, selector="#takeover")  # the explicit request
+    old = headset.cmd(cmd="wait_link", page=0, key="takenOverBy", truthy=True)
+    new = headset.cmd(cmd="wait_link", page=1, key="connected", truthy=True)
+    assert "TAKEN OVER" in old["dom_status"]
+    assert new["state"]["session"] != old["state"]["session"]
+    assert webxr.status()["takeovers"] == 1
 
 
 # --------------------------------------------------------------------------- 2. whole stack
@@ -338,9 +358,16 @@ def test_whole_stack_emulated_controllers_drive_the_simulated_robot(
                         raise AssertionError(f"stack process exited {dead}: {out}")
                     return {"ik", "bridge", "gateway"} <= obs.alive
 
+                t0 = time.perf_counter()
                 assert obs.wait(stack_up, 60.0), f"stack not alive: {obs.alive}"
+                t_alive = time.perf_counter()
                 headset = headset_factory(src.url)
+                t_page = time.perf_counter()
                 _drive_whole_stack(headset, obs)
+                print(
+                    f"stack alive after {t_alive - t0:.1f} s, page in VR after "
+                    f"{t_page - t_alive:.1f} s, scenario {time.perf_counter() - t_page:.1f} s"
+                )
         finally:
             stop.set()
             gw_thread.join(5.0)
@@ -364,8 +391,8 @@ def _drive_whole_stack(headset: EmulatedHeadset, obs: Any) -> None:
         q = np.array([[s.position_rad[i] for i in idx] for _, s in states])
         return float(np.max(q.max(axis=0) - q.min(axis=0)))
 
-    def sweep_right(start: list[float], dz: float, duration_s: float = 1.0) -> None:
-        steps = 20
+    def sweep_right(start: list[float], dz: float, duration_s: float = 0.5) -> None:
+        steps = 10
         for k in range(1, steps + 1):
             headset.pose("right", [start[0], start[1], start[2] + dz * k / steps])
             time.sleep(duration_s / steps)

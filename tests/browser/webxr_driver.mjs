@@ -15,7 +15,11 @@
 //   {"cmd": "axes", "side": ..., "id": "thumbstick", "x": -1..1, "y": -1..1}
 //   {"cmd": "wait_status", "key": "message", "equals": <value>, "timeout_ms": 5000}
 //   {"cmd": "grip_offsets"}   -> the emulated controllers' grip-from-target-ray matrices
-//   {"cmd": "report"}         -> frame counts, fps, last status, HUD lines
+//   {"cmd": "report", "page": 0}  -> frame counts, fps, last status, HUD lines of page 0 or 1
+//   {"cmd": "open_page"}      -> opens a second page of the operator URL (same browser) and
+//                                returns its state once it is connected or refused
+//   {"cmd": "click", "page": 1, "selector": "#takeover"}
+//   {"cmd": "wait_link", "page": 0, "key": "takenOverBy", "truthy": true}
 //   {"cmd": "quit"}
 import { createInterface } from "node:readline";
 import { fileURLToPath } from "node:url";
@@ -44,17 +48,28 @@ const browser = await chromium.launch({
 let exitCode = 0;
 try {
   const context = await browser.newContext({ ignoreHTTPSErrors: false });
-  const page = await context.newPage();
-  page.on("console", (m) => console.error(`[page ${m.type()}] ${m.text()}`));
-  page.on("pageerror", (e) => console.error(`[page error] ${e}`));
-  await page.addInitScript({ path: IWER });
-  await page.addInitScript(() => {
+  await context.addInitScript({ path: IWER });
+  await context.addInitScript(() => {
     const device = new IWER.XRDevice(IWER.metaQuest3);
     device.installRuntime({ forceInstall: true });
     window.__iwer = device;
   });
+  const pages = [];
+  const openPage = async () => {
+    const p = await context.newPage();
+    const n = pages.length;
+    p.on("console", (m) => console.error(`[page${n} ${m.type()}] ${m.text()}`));
+    p.on("pageerror", (e) => console.error(`[page${n} error] ${e}`));
+    pages.push(p);
+    await p.goto(url);
+    await p.waitForFunction(() => {
+      const s = window.astroTeleop && window.astroTeleop.link.state;
+      return s && (s.connected || s.refused);
+    }, null, { timeout: 10000 });
+    return p;
+  };
   const t0 = Date.now();
-  await page.goto(url);
+  const page = await openPage();
   await page.waitForSelector("#enter:not([disabled])", { timeout: 10000 });
   await page.click("#enter");
   // Ready when streaming in the immersive session, or as soon as the gateway refused the page.
@@ -96,7 +111,26 @@ try {
       left: Array.from(IWER.metaQuestTouchPlus.layout.left.gripOffsetMatrix),
       right: Array.from(IWER.metaQuestTouchPlus.layout.right.gripOffsetMatrix),
     })),
-    report: () => page.evaluate(() => {
+    open_page: async () => {
+      const p = await openPage();
+      return p.evaluate(() => ({
+        page: window.astroTeleop ? 1 : 0,
+        refused: window.astroTeleop.link.state.refused,
+        connected: window.astroTeleop.link.state.connected,
+        takeover_visible: !document.getElementById("takeover").hidden,
+        dom_status: document.getElementById("status").textContent,
+      }));
+    },
+    click: async (c) => { await pages[c.page].click(c.selector); return {}; },
+    wait_link: async (c) => {
+      await pages[c.page].waitForFunction(({ key, truthy }) =>
+        !!window.astroTeleop.link.state[key] === truthy, c, { timeout: c.timeout_ms || 5000 });
+      return pages[c.page].evaluate(() => ({
+        state: window.astroTeleop.link.state,
+        dom_status: document.getElementById("status").textContent,
+      }));
+    },
+    report: (c) => pages[c.page || 0].evaluate(() => {
       const a = window.astroTeleop;
       const s = a.link.state;
       return {
