@@ -12,6 +12,7 @@ from helpers_bridge import astro_spec
 
 from astro_teleop.common.config import ConfigError, from_mapping, load_toml
 from astro_teleop.common.messages import GraspIntent, now_ns
+from astro_teleop.services.robot_bridge.bridge import RobotBridge
 from astro_teleop.services.robot_bridge.config import BridgeConfig
 from astro_teleop.services.robot_bridge.drivers import (
     DRIVERS,
@@ -203,3 +204,33 @@ def test_shipped_example_config_loads_with_the_defaults() -> None:
     assert cfg.watchdog_timeout_ms == 100.0
     assert cfg.driver.type == "sim_astro"
     assert cfg.driver.parsed == SimAstroConfig()
+
+
+class FlakySim(SimAstro):
+    """The simulated Astro with a switchable communication fault (a dropped link)."""
+
+    fail = False
+
+    def read_state(self):  # type: ignore[no-untyped-def]
+        if self.fail:
+            raise DriverError("link to the controller lost")
+        return super().read_state()
+
+
+def test_bridge_reports_a_driver_fault_holds_and_recovers() -> None:
+    bridge = RobotBridge(from_mapping(BridgeConfig, {}), SPEC)
+    bridge.driver = sim = FlakySim(SimAstroConfig(), SPEC)
+    with sim:
+        bridge.step(0.002)
+        assert bridge.joint_state().mode == "holding"  # type: ignore[union-attr]
+        sim.fail = True
+        bridge.step(0.002)
+        bridge.step(0.002)
+        msg = bridge.joint_state()
+        assert msg is not None and msg.mode == "fault"
+        assert bridge.counter_snapshot()["driver_errors"] == 2
+        assert bridge.diagnostics().status == "fault: link to the controller lost"
+        sim.fail = False
+        bridge.step(0.002)
+        assert bridge.joint_state().mode == "holding"  # type: ignore[union-attr]
+        np.testing.assert_allclose(bridge.limiter.q, sim.read_state().q, atol=1e-9)
