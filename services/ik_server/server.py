@@ -55,15 +55,20 @@ def task_bindings(robot: RobotModel, clutch_groups: dict[str, list[str]]) -> lis
     group_of: dict[str, str] = {name: t.group for name, t in tasks.items()}
     for group, names in clutch_groups.items():
         if group not in OPERATOR_GROUPS:
-            raise ConfigError(f"clutch_groups.{group}",
-                              f"unknown joint set; valid choices: {', '.join(OPERATOR_GROUPS)}")
+            raise ConfigError(
+                f"clutch_groups.{group}",
+                f"unknown joint set; valid choices: {', '.join(OPERATOR_GROUPS)}",
+            )
         for name in names:
             if name not in tasks:
-                raise ConfigError(f"clutch_groups.{group}",
-                                  f"unknown task {name!r}; valid tasks: {', '.join(tasks)}")
+                raise ConfigError(
+                    f"clutch_groups.{group}",
+                    f"unknown task {name!r}; valid tasks: {', '.join(tasks)}",
+                )
             group_of[name] = group
-    return [TaskBinding(task=name, tracker=t.tracker, group=group_of[name])
-            for name, t in tasks.items()]
+    return [
+        TaskBinding(task=name, tracker=t.tracker, group=group_of[name]) for name, t in tasks.items()
+    ]
 
 
 def hand_tasks(robot: RobotModel) -> tuple[str, str] | None:
@@ -94,6 +99,7 @@ class IkServer:
         self.ik = TeleopIk(robot, dt_s=self.dt_s)
         self.bindings = task_bindings(robot, config.clutch_groups)
         self.shaper = TargetShaper(self.bindings, hand_tasks(robot))
+        self.hand_lock_task: str = getattr(robot.config, "hand_lock_task", "")
         self.grasp_types = list(robot.config.grasp_types)
         self.drops = DropCounter()
         names = list(robot.joint_names)
@@ -214,6 +220,9 @@ class IkServer:
         q = self.q_cmd
         current = self.ik.task_poses(q)
         targets = self.shaper.update(frame, current, fresh)
+        relative = self.shaper.locked_relative
+        if relative is not None and self.hand_lock_task:
+            targets = {**targets, self.hand_lock_task: relative}
         if not targets:
             self.counters.holds += 1
         step = self.ik.step(q, targets, self.dt_s)

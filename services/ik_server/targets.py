@@ -17,8 +17,10 @@ rigidly about its centre ``c0 = (p_L0 + p_R0) / 2``::
 
     p_X = c0 + dp + dR (p_X0 - c0),   R_X = dR R_X0     (X in {L, R})
 
-which keeps ``T_L^-1 T_R`` exactly constant in the targets. Releasing re-anchors both hands at
-their locked targets, so it causes no jump either.
+which keeps ``T_L^-1 T_R`` exactly constant in the targets; the IK server also hands
+:attr:`TargetShaper.locked_relative` to the robot's relative-pose task (``hand_lock_task``), so
+the pair stays rigid even when one arm lags or meets a limit. Releasing re-anchors both hands
+at their locked targets, so it causes no jump either.
 """
 
 from __future__ import annotations
@@ -142,6 +144,13 @@ class TargetShaper:
         dR = tracker.rotation @ anchor.tracker.rotation.T
         p = anchor.robot.translation + (tracker.translation - anchor.tracker.translation)
         return pin.SE3(dR @ anchor.robot.rotation, p)
+
+    @property
+    def locked_relative(self) -> pin.SE3 | None:
+        """``T_L0^-1 T_R0``: the right hand's pose in the left hand's frame held by the lock."""
+        if self._lock is None or not self.locked:
+            return None
+        return self._lock.left0.inverse() * self._lock.right0
 
     def _hand_trackers(self) -> tuple[str, str] | None:
         if self.hand_tasks is None:
