@@ -21,6 +21,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "preview": ("astro_teleop.services.mr_preview.main", "mixed-reality preview (viser, browser)"),
     "up": ("astro_teleop.services.launcher", "all four services in simulation on this machine"),
     "router": ("astro_teleop.services.router", "a Zenoh router in-process (no zenohd needed)"),
+    "certs": (
+        "astro_teleop.services.tracker_gateway.certs",
+        "make a local CA and a server certificate for the WebXR page (HTTPS)",
+    ),
 }
 
 
