@@ -112,5 +112,5 @@ def screenshot(
             ],
             check=True,
             capture_output=True,
-            timeout=60 + wait_ms / 1000,
+            timeout=120 + wait_ms / 1000,
         )

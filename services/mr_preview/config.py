@@ -66,7 +66,7 @@ class PreviewConfig(ServiceBase):
     ghost_rgb: list[int] = field(default_factory=lambda: [0, 120, 255])
     highlight_rgb: list[int] = field(default_factory=lambda: [255, 60, 0])
     solid_rgb: list[int] = field(default_factory=list)
-    sphere_subdivisions: int = 1
+    sphere_subdivisions: int = 2
     cylinder_sections: int = 12
     virtual_rate_hz: float = 90.0
     diagnostics_rate_hz: float = 2.0

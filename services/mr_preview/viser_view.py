@@ -45,8 +45,9 @@ EYE_LOOK_DISTANCE_M = 1.0
 TRACKER_AXES_M = 0.12
 NEAR_INFLATE = 1.04
 """Highlighted collision shapes are drawn this much larger so they show over the ghost [1]."""
-GHOST_INFLATE = 1.015
-"""The ghost is drawn this much larger so it does not z-fight the measured robot [1]."""
+GHOST_INFLATE = 1.02
+"""The ghost is drawn this much larger so its facets do not cut through the measured robot's
+(sphere facets sit up to ~1.2 % inside the true radius at 2 subdivisions) [1]."""
 
 
 class _BatchedLayer:
