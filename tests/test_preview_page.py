@@ -392,18 +392,21 @@ def test_malformed_messages_are_dropped_and_counted(stack: Stack) -> None:
         keys.trackers, encode(TrackerFrame(header=Header(source="x"), trackers=[], frame="vr"))
     )
 
-    def dropped(reason: str) -> int:
-        return pv.drops.counts.get(reason, 0) - before.get(reason, 0)
+    def dropped(tag: str) -> int:
+        # Undecodable payloads count as malformed_<type>; decodable ones that fail the preview's
+        # checks (unknown joint, wrong frame) as malformed_ or invalid_<type> by runtime version.
+        reasons = (f"malformed_{tag}", f"invalid_{tag}")
+        return sum(pv.drops.counts.get(r, 0) - before.get(r, 0) for r in reasons)
 
-    _wait(
-        lambda: (
-            dropped("malformed_joint_state") >= 2
-            and dropped("malformed_ik_preview") >= 1
-            and dropped("malformed_trackers") >= 1
-        ),
-        5.0,
-        f"drops not counted: {pv.drops.counts}",
-    )
+    def all_counted() -> bool:
+        return (
+            dropped("joint_state") >= 2 and dropped("ik_preview") >= 1 and dropped("trackers") >= 1
+        )
+
+    try:
+        _wait(all_counted, 5.0, "drops not counted")
+    except AssertionError:
+        raise AssertionError(f"drops not counted: {pv.drops.counts}") from None
     # Still alive and serving: a valid state after the garbage is drawn.
     want = stack.q(torso_yaw=0.3)
     stack.put_joint_state(want)
