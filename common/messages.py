@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import secrets
 import threading
 import time
 import types
@@ -71,12 +72,16 @@ class Header:
             (a tracker frame's headset pose sample for a joint command), so
             ``receive time - origin_ns`` is the end-to-end latency up to this stage.
         source: publisher id, ``"<service>/<instance>"`` (e.g. ``"ik/astro-1"``).
+        run_id: random id of this publisher's run: a restarted publisher starts again at
+            ``seq`` 0 with a new ``run_id``, so receivers order messages per
+            ``(source, run_id)`` and never take a restart for a replay, or the reverse.
     """
 
     seq: int = 0
     stamp_ns: int = 0
     origin_ns: int = 0
     source: str = ""
+    run_id: int = 0
 
 
 @dataclass
@@ -336,22 +341,38 @@ MESSAGE_TYPES: dict[str, type] = {
 
 # --------------------------------------------------------------------------- codec
 
-_HINTS: dict[type, dict[str, Any]] = {}
+_SPECS: dict[type, tuple[tuple[str, Any, bool], ...]] = {}
 
 
-def _hints(cls: type) -> dict[str, Any]:
-    hints = _HINTS.get(cls)
-    if hints is None:
-        names = {f.name for f in dataclasses.fields(cls)}
-        hints = {k: v for k, v in get_type_hints(cls).items() if k in names}
-        _HINTS[cls] = hints
-    return hints
+def _spec(cls: type) -> tuple[tuple[str, Any, bool], ...]:
+    """(field name, type hint, required) of each field of ``cls``, computed once."""
+    spec = _SPECS.get(cls)
+    if spec is None:
+        hints = get_type_hints(cls)
+        spec = tuple(
+            (
+                f.name,
+                hints[f.name],
+                f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING,
+            )
+            for f in dataclasses.fields(cls)
+        )
+        _SPECS[cls] = spec
+    return spec
+
+
+_SCALARS = (float, int, str, bool, type(None))
 
 
 def _to_wire(obj: Any) -> Any:
+    if type(obj) in _SCALARS:
+        return obj
     if dataclasses.is_dataclass(obj):
         return {f.name: _to_wire(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
     if isinstance(obj, list | tuple):
+        # Schema lists are homogeneous: a list of scalars goes to msgpack as it is.
+        if obj and type(obj[0]) in _SCALARS:
+            return obj
         return [_to_wire(v) for v in obj]
     if isinstance(obj, dict):
         return {k: _to_wire(v) for k, v in obj.items()}
@@ -371,7 +392,40 @@ def encode(msg: Any) -> bytes:
     return msgpack.packb(body, use_bin_type=True)
 
 
+def _float_list(value: list[Any], path: str) -> list[float]:
+    """Fast path of ``list[float]`` (joint arrays at 500 Hz): exact int/float, all finite."""
+    out = []
+    for i, v in enumerate(value):
+        t = type(v)
+        if t is not float and t is not int:
+            raise MessageError(f"{path}[{i}]", f"expected a number, got {t.__name__}")
+        f = float(v)
+        if f - f != 0.0:  # inf - inf and nan - nan are nan
+            raise MessageError(f"{path}[{i}]", f"non-finite number {f}")
+        out.append(f)
+    return out
+
+
 def _check(value: Any, hint: Any, path: str) -> Any:
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise MessageError(path, f"expected a number, got {type(value).__name__}")
+        value = float(value)
+        if not math.isfinite(value):
+            raise MessageError(path, f"non-finite number {value}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise MessageError(path, f"expected an integer, got {type(value).__name__}")
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise MessageError(path, f"expected a boolean, got {type(value).__name__}")
+        return value
+    if hint is str:
+        if not isinstance(value, str):
+            raise MessageError(path, f"expected a string, got {type(value).__name__}")
+        return value
     origin = get_origin(hint)
     if origin is Literal:
         if value not in get_args(hint):
@@ -392,6 +446,10 @@ def _check(value: Any, hint: Any, path: str) -> Any:
         if not isinstance(value, list):
             raise MessageError(path, f"expected an array, got {type(value).__name__}")
         (item,) = get_args(hint)
+        if item is float:
+            return _float_list(value, path)
+        if item is str and all(type(v) is str for v in value):
+            return list(value)
         return [_check(v, item, f"{path}[{i}]") for i, v in enumerate(value)]
     if origin is dict:
         if not isinstance(value, dict):
@@ -403,40 +461,20 @@ def _check(value: Any, hint: Any, path: str) -> Any:
                 raise MessageError(path, f"map key {k!r} is not a string")
             out[k] = _check(v, val_hint, f"{path}.{k}")
         return out
-    if hint is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise MessageError(path, f"expected a number, got {type(value).__name__}")
-        value = float(value)
-        if not math.isfinite(value):
-            raise MessageError(path, f"non-finite number {value}")
-        return value
-    if hint is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise MessageError(path, f"expected an integer, got {type(value).__name__}")
-        return value
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise MessageError(path, f"expected a boolean, got {type(value).__name__}")
-        return value
-    if hint is str:
-        if not isinstance(value, str):
-            raise MessageError(path, f"expected a string, got {type(value).__name__}")
-        return value
     raise MessageError(path, f"unsupported field type {hint!r}")  # pragma: no cover
 
 
 def _from_wire(cls: type, data: Mapping[str, Any], path: str) -> Any:
-    hints = _hints(cls)
-    unknown = [k for k in data if k not in hints]
-    if unknown:
+    spec = _spec(cls)
+    if len(data) > len(spec) or any(k not in cls.__dataclass_fields__ for k in data):
+        unknown = [k for k in data if k not in cls.__dataclass_fields__]
         raise MessageError(f"{path}.{unknown[0]}".lstrip("."), "unknown field")
     kwargs = {}
-    for f in dataclasses.fields(cls):
-        sub = f"{path}.{f.name}".lstrip(".")
-        if f.name in data:
-            kwargs[f.name] = _check(data[f.name], hints[f.name], sub)
-        elif f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
-            raise MessageError(sub, "missing field")
+    for name, hint, required in spec:
+        if name in data:
+            kwargs[name] = _check(data[name], hint, f"{path}.{name}" if path else name)
+        elif required:
+            raise MessageError(f"{path}.{name}".lstrip("."), "missing field")
     for name, n in getattr(cls, "_lengths", {}).items():
         if name in kwargs and len(kwargs[name]) != n:
             raise MessageError(f"{path}.{name}".lstrip("."), f"expected {n} items")
@@ -499,6 +537,7 @@ class SequenceCounter:
 
     def __init__(self, source: str) -> None:
         self.source = source
+        self.run_id = secrets.randbits(31)
         self._seq = 0
 
     def next(self, origin_ns: int | None = None) -> Header:
@@ -508,6 +547,7 @@ class SequenceCounter:
             stamp_ns=t,
             origin_ns=t if origin_ns is None else origin_ns,
             source=self.source,
+            run_id=self.run_id,
         )
         self._seq += 1
         return header

@@ -68,8 +68,11 @@ class Inbox(Generic[M]):
     """Latest valid message of one type from one key; malformed payloads are dropped, counted.
 
     Use as the callback of ``session.declare_subscriber(key, inbox.on_sample)``.
-    ``validate`` may raise :class:`MessageError` for messages that decode but do not fit
-    (wrong joint names...): they are dropped and counted as ``invalid``.
+    Payloads that do not decode are counted as ``malformed_<type>``; ``validate`` may raise
+    :class:`MessageError` for messages that decode but do not fit (wrong joint names...): they
+    are counted as ``invalid_<type>``. Per publisher run (``header.source`` and
+    ``header.run_id``), a ``seq`` not greater than the last accepted one is dropped as
+    ``out_of_order``; a restarted publisher has a new ``run_id`` and is accepted from seq 0.
     """
 
     def __init__(
@@ -85,27 +88,38 @@ class Inbox(Generic[M]):
         self.on_message = on_message
         self._lock = threading.Lock()
         self._latest: Received[M] | None = None
-        self._last_seq: dict[str, int] = {}
+        self._last_seq: dict[tuple[str, int], int] = {}  # (source, run_id) -> last seq
+        self.source_restarts = 0
         self.event = threading.Event()
         self.count = 0
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         t = now_ns()
+        tag = getattr(self.msg_type, "TYPE", "message")
         try:
             msg = decode(sample.payload.to_bytes(), self.msg_type)
-            if self.validate is not None:
-                self.validate(msg)
         except MessageError as exc:
-            self.drops.drop(f"malformed_{getattr(self.msg_type, 'TYPE', 'message')}", exc)
+            self.drops.drop(f"malformed_{tag}", exc)
             log.debug("dropped message on %s: %s", sample.key_expr, exc)
             return
+        if self.validate is not None:
+            try:
+                self.validate(msg)
+            except MessageError as exc:
+                self.drops.drop(f"invalid_{tag}", exc)
+                log.debug("dropped message on %s: %s", sample.key_expr, exc)
+                return
         header = msg.header  # type: ignore[attr-defined]
         with self._lock:
-            last = self._last_seq.get(header.source)
+            run = (header.source, header.run_id)
+            last = self._last_seq.get(run)
             if last is not None and header.seq <= last:
                 self.drops.drop("out_of_order")
                 return
-            self._last_seq[header.source] = header.seq
+            if last is None and any(src == header.source for src, _ in self._last_seq):
+                self.source_restarts += 1
+                log.info("%s restarted (new run %d)", header.source, header.run_id)
+            self._last_seq[run] = header.seq
             rec = Received(msg, t)
             self._latest = rec
             self.count += 1

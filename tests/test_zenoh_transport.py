@@ -110,3 +110,25 @@ def test_rate_loop_keeps_rate_without_burst() -> None:
     t0 = time.perf_counter()
     loop.tick()
     assert time.perf_counter() - t0 < 0.05  # a set stop event never blocks
+
+
+def test_inbox_accepts_a_restarted_publisher_but_not_a_replay() -> None:
+    keys = Keys()
+    drops = DropCounter()
+    inbox: Inbox[JointState] = Inbox(JointState, drops)
+    with (
+        loopback_router() as (_, ep),
+        open_session(peer_config(ep)) as a,
+        open_session(peer_config(ep)) as b,
+    ):
+        b.declare_subscriber(keys.joint_state, inbox.on_sample)
+        pub = Publisher(a, keys.joint_state)
+        first_run = SequenceCounter("bridge/0")
+        old = [_state(first_run) for _ in range(3)]
+        assert _wait(lambda: (pub.put(old[-1]), inbox.latest() is not None)[1])
+        pub.put(old[0])  # a replay of an old message: older seq and older stamp
+        restarted = SequenceCounter("bridge/0")  # same source, seq from 0 again, newer stamps
+        fresh = _state(restarted)
+        assert _wait(lambda: (pub.put(fresh), inbox.latest().msg.header.seq == 0)[1])
+        assert inbox.source_restarts == 1
+        assert drops.counts.get("out_of_order", 0) >= 1
