@@ -19,7 +19,6 @@ and ``npm ci --prefix tests/browser``).
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import math
 import queue
@@ -35,7 +34,6 @@ import numpy as np
 import pytest
 
 from astro_teleop.common.config import from_mapping
-from astro_teleop.common.messages import TrackerFrame
 from astro_teleop.services.tracker_gateway.sources.base import RawTrackerSample
 from astro_teleop.services.tracker_gateway.sources.webxr import WebXRConfig, WebXRSource
 
@@ -287,18 +285,6 @@ ROBOT_RIGHT_ARM = [
 ]
 
 
-def gateway_status(frame: TrackerFrame) -> dict[str, Any]:
-    """What the gateway shows in the headset (until the gateway pushes it itself)."""
-    op = frame.operator
-    return {
-        "enabled": op.enabled,
-        "calibrated": op.calibrated,
-        "engaged_sets": list(op.engaged_sets),
-        "grasps": [dataclasses.asdict(g) for g in op.grasps],
-        "latency_ms": round((time.time_ns() - frame.header.origin_ns) / 1e6, 1),
-    }
-
-
 def test_whole_stack_emulated_controllers_drive_the_simulated_robot(
     tmp_path: Path, headset_factory: Any
 ) -> None:
@@ -328,11 +314,6 @@ def test_whole_stack_emulated_controllers_drive_the_simulated_robot(
         stop = threading.Event()
         gw_thread = threading.Thread(target=gateway.run, args=(stop,), daemon=True)
 
-        def push_status() -> None:
-            while not stop.wait(0.1):
-                if gateway.last_frame is not None:
-                    src.set_status(gateway_status(gateway.last_frame))
-
         captured: dict[int, str] = {}
 
         def stop_proc(proc: subprocess.Popen[str]) -> str:
@@ -344,11 +325,9 @@ def test_whole_stack_emulated_controllers_drive_the_simulated_robot(
                     captured[proc.pid] = proc.communicate()[0]
             return captured[proc.pid]
 
-        status_thread = threading.Thread(target=push_status, daemon=True)
         try:
             gw_thread.start()
             assert gateway.ready.wait(10.0), "gateway did not start"
-            status_thread.start()
             with observe(endpoint) as obs:
 
                 def stack_up() -> bool:

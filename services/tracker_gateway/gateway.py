@@ -19,8 +19,15 @@ from pathlib import Path
 from typing import Any
 
 from astro_teleop.common.config import ConfigError
-from astro_teleop.common.messages import Diagnostics, SequenceCounter, TrackerFrame, now_ns
-from astro_teleop.common.runtime import LatencyStats, Publisher, RateMeter
+from astro_teleop.common.messages import (
+    Diagnostics,
+    DropCounter,
+    JointState,
+    SequenceCounter,
+    TrackerFrame,
+    now_ns,
+)
+from astro_teleop.common.runtime import Inbox, LatencyStats, Publisher, RateMeter, Received
 from astro_teleop.common.zenoh_session import open_session
 from astro_teleop.services.tracker_gateway.calibration import (
     Calibration,
@@ -53,6 +60,10 @@ from astro_teleop.services.tracker_gateway.sources.scripted import (
 )
 
 log = logging.getLogger("astro_teleop.gateway")
+
+
+OPERATOR_FEEDBACK_HZ = 10.0
+"""Rate of :meth:`TrackerSource.set_status` calls (in-headset status) [Hz]."""
 
 
 def robot_neutral_for(config: GatewayConfig) -> RobotNeutral:
@@ -125,6 +136,7 @@ class TrackerGateway:
             "recorded": 0,
         }
         self.latency = LatencyStats()
+        self.drops = DropCounter()
         self.rate = RateMeter()
         self.last_frame: TrackerFrame | None = None
         self.ready = threading.Event()
@@ -232,6 +244,28 @@ class TrackerGateway:
             status=status,
         )
 
+    def operator_feedback(self, robot: Received[JointState] | None) -> dict[str, Any]:
+        """What the operator sees in the headset: own state, the robot's mode and latency."""
+        frame = self.last_frame
+        op = frame.operator if frame is not None else None
+        state = robot.msg if robot is not None else None
+        fresh = robot is not None and (now_ns() - robot.received_ns) < 500_000_000
+        return {
+            "enabled": bool(op and op.enabled),
+            "calibrated": bool(op and op.calibrated),
+            "engaged_sets": list(op.engaged_sets) if op else [],
+            "hand_lock": bool(op and op.hand_lock),
+            "grasps": [
+                {"side": g.side, "grasp_type": g.grasp_type, "closure": g.closure}
+                for g in (op.grasps if op else [])
+            ],
+            "robot_mode": state.mode if (state is not None and fresh) else "no robot",
+            # Tracker sensing -> robot applying the command, as the bridge measured it [ms].
+            "latency_ms": round(state.end_to_end_latency_ms, 1)
+            if (state is not None and fresh and state.end_to_end_latency_ms >= 0)
+            else -1.0,
+        }
+
     def run(self, stop: threading.Event) -> None:
         """Run until ``stop`` is set (returns within ``source.read_timeout_s``)."""
         cfg = self.config
@@ -244,6 +278,8 @@ class TrackerGateway:
             token = session.liveliness().declare_token(self.keys.alive("gateway"))
             pub = Publisher(session, self.keys.trackers)
             pub_diag = Publisher(session, self.keys.diagnostics("gateway"), express=False)
+            robot_state: Inbox[JointState] = Inbox(JointState, self.drops)
+            sub_state = session.declare_subscriber(self.keys.joint_state, robot_state.on_sample)
             recorder = TrackerRecorder(cfg.record, cfg.source.type) if cfg.record else None
             try:
                 with source:
@@ -251,7 +287,7 @@ class TrackerGateway:
                         "gateway: source %s, publishing on %s", cfg.source.type, self.keys.trackers
                     )
                     self.ready.set()
-                    next_diag = time.perf_counter()
+                    next_diag = next_status = time.perf_counter()
                     while not stop.is_set():
                         sample = source.read(cfg.source.read_timeout_s)
                         if sample is not None:
@@ -269,6 +305,9 @@ class TrackerGateway:
                             self.last_frame = frame
                         else:
                             self.counters["read_timeouts"] += 1
+                        if time.perf_counter() >= next_status:
+                            source.set_status(self.operator_feedback(robot_state.latest()))
+                            next_status = time.perf_counter() + 1.0 / OPERATOR_FEEDBACK_HZ
                         if time.perf_counter() >= next_diag:
                             pub_diag.put(self.diagnostics(diag_seq))
                             next_diag += diag_period_s
@@ -277,6 +316,7 @@ class TrackerGateway:
             finally:
                 if recorder is not None:
                     recorder.close()
+                sub_state.undeclare()
                 pub.undeclare()
                 pub_diag.undeclare()
                 token.undeclare()

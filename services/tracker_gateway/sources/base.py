@@ -57,6 +57,10 @@ class TrackerSource(abc.ABC):
         """Source-specific status for diagnostics (connected clients, rate, ...)."""
         return {}
 
+    def set_status(self, status: dict[str, Any]) -> None:  # noqa: B027 (optional hook)
+        """Operator feedback from the gateway (enabled, clutch, grasps, robot mode, latency),
+        for sources that can show it to the operator (the WebXR page); others ignore it."""
+
     def __enter__(self) -> TrackerSource:
         self.open()
         return self
