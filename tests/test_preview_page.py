@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import os
 import queue
-import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -21,9 +20,6 @@ import numpy as np
 import pytest
 import viser
 import zenoh
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
 from helpers_browser import HeadlessChromium, chromium_path
 
 from astro_teleop.common.messages import (
