@@ -35,7 +35,7 @@ import pinocchio as pin
 
 from astro_teleop.common.config import ConfigError, load_toml
 
-TaskType = Literal["pose", "orientation", "position_axis", "yaw", "posture"]
+TaskType = Literal["pose", "orientation", "position_axis", "yaw", "posture", "relative_pose"]
 """Task types understood by the IK (``astro_teleop.services.ik_server.ik.tasks.TASK_TYPES``):
 
 * ``pose``: 6-D pose of ``frame`` (position [m] and orientation [rad]).
@@ -44,6 +44,9 @@ TaskType = Literal["pose", "orientation", "position_axis", "yaw", "posture"]
 * ``yaw``: 1-D rotation of ``frame`` about the base z axis [rad].
 * ``posture``: joint positions of ``joint_set`` towards the neutral posture [rad]; needs no
   target and is active every step.
+* ``relative_pose``: 6-D pose of ``frame_b`` in ``frame`` (``T_a^-1 T_b``, position [m] in
+  ``frame``'s axes and orientation [rad]); its target is that relative pose (frame-free), given
+  by the IK server while the hand-offset lock is engaged (no tracker).
 """
 
 TrackerChoice = Literal["", "head", "left", "right", "waist"]
@@ -65,7 +68,11 @@ class TaskConfig:
     joint_set: str
     """Name of the joint set (key of ``joint_sets``) the task may move; others get zero columns."""
     frame: str = ""
-    """Frame whose pose is controlled (unused by ``posture``)."""
+    """Frame whose pose is controlled (unused by ``posture``); for ``relative_pose`` the
+    reference frame ``a`` of the relative pose ``T_a^-1 T_b``."""
+    frame_b: str = ""
+    """``relative_pose`` only (required there): the frame ``b`` whose pose in ``frame`` is
+    controlled."""
     tracker: TrackerChoice = ""
     """Tracker whose calibrated pose is the target: ``head`` (headset), ``left`` / ``right``
     (controllers), ``waist`` ("" for ``posture``)."""
@@ -93,6 +100,19 @@ class TaskConfig:
                 raise ConfigError(name, f"must be > 0, got {getattr(self, name)}")
         if self.type != "posture" and not self.frame:
             raise ConfigError("frame", f"required for task type {self.type!r}")
+        if self.type == "relative_pose":
+            if not self.frame_b:
+                raise ConfigError("frame_b", "required for task type 'relative_pose'")
+            if self.frame_b == self.frame:
+                raise ConfigError("frame_b", f"must differ from frame ({self.frame!r})")
+            if self.tracker:
+                raise ConfigError(
+                    "tracker",
+                    "must be empty for 'relative_pose' (its target is the relative pose the IK "
+                    "server holds while the hand-offset lock is engaged)",
+                )
+        elif self.frame_b:
+            raise ConfigError("frame_b", f"only for task type 'relative_pose', not {self.type!r}")
         if self.tracker and not self.group:
             raise ConfigError(
                 "group", "required with a tracker; valid choices: left_arm, right_arm, head, torso"
@@ -178,7 +198,8 @@ class RobotConfig:
     base_frame: str
     """Frame (fixed to the universe) in which targets and task poses are expressed."""
     joint_sets: dict[str, list[str]]
-    """Joint set name -> joint names (e.g. ``left_arm``, ``head``, ``torso_yaw``)."""
+    """Joint set name -> joint names (e.g. ``left_arm``, ``head``, ``torso_yaw``). Sets may
+    overlap (e.g. ``arms`` = both arms, for a relative task between the hands)."""
     tasks: dict[str, TaskConfig]
     """Task name -> task."""
     neutral: dict[str, float] = field(default_factory=dict)
@@ -191,6 +212,9 @@ class RobotConfig:
     """Fraction of the URDF velocity limits the IK may use."""
     package_dirs: list[Path] = field(default_factory=list)
     """Extra mesh search directories, relative to the TOML file (the URDF's folder is added)."""
+    hand_lock_task: str = ""
+    """Name of the ``relative_pose`` task that holds the hands' relative pose while the
+    hand-offset lock is engaged ("" if the robot has none)."""
     collision: CollisionConfig = field(default_factory=CollisionConfig)
     ik: IkConfig = field(default_factory=IkConfig)
 
@@ -207,6 +231,16 @@ class RobotConfig:
                     f"unknown joint set {task.joint_set!r}; valid choices: {valid_sets}",
                 )
         valid_tasks = ", ".join(sorted(self.tasks))
+        if self.hand_lock_task:
+            relative = sorted(n for n, t in self.tasks.items() if t.type == "relative_pose")
+            if self.tasks.get(self.hand_lock_task) is None or (
+                self.tasks[self.hand_lock_task].type != "relative_pose"
+            ):
+                raise ConfigError(
+                    "hand_lock_task",
+                    f"{self.hand_lock_task!r} is not a relative_pose task; valid choices: "
+                    f"{', '.join(relative) or '(none: add a task of type relative_pose)'}",
+                )
         for name, hand in self.hands.items():
             if hand.task and hand.task not in self.tasks:
                 raise ConfigError(
@@ -379,6 +413,8 @@ def _build(config: RobotConfig, config_path: Path) -> RobotModel:
     for name, task in config.tasks.items():
         if task.frame:
             _frame_id(model, task.frame, f"tasks.{name}.frame")
+        if task.frame_b:
+            _frame_id(model, task.frame_b, f"tasks.{name}.frame_b")
     for name, hand in config.hands.items():
         _frame_id(model, hand.palm_frame, f"hands.{name}.palm_frame")
         _frame_id(model, hand.tool_frame, f"hands.{name}.tool_frame")

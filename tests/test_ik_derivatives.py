@@ -11,7 +11,12 @@ import pinocchio as pin
 import pytest
 
 from astro_teleop.common.robot_model import RobotModel
-from astro_teleop.services.ik_server.ik import SelfCollisionBarrier, TeleopIk, relaxed_barrier
+from astro_teleop.services.ik_server.ik import (
+    RelativePoseTask,
+    SelfCollisionBarrier,
+    TeleopIk,
+    relaxed_barrier,
+)
 
 EPS = 1e-6
 
@@ -31,18 +36,24 @@ def _random_target(rng: np.random.Generator, around: pin.SE3) -> pin.SE3:
 def test_task_jacobians_match_finite_differences(
     robot_name: str, request: pytest.FixtureRequest
 ) -> None:
-    """``J S = -de/dq`` on the joint set's columns; all other columns exactly zero."""
+    """``J S = -de/dq`` on the joint set's columns; all other columns exactly zero.
+
+    Every task type of both robots, including ``relative_pose`` (target near the current
+    relative pose of its two frames)."""
     robot: RobotModel = request.getfixturevalue(robot_name)
     ik = TeleopIk(robot)
     model, data = robot.model, robot.model.createData()
     rng = np.random.default_rng(1)
+    assert any(isinstance(t, RelativePoseTask) for t in ik.tasks.values())
     for _ in range(4):
         q = _random_q(robot, rng)
         pin.computeJointJacobians(model, data, q)
         pin.framesForwardKinematics(model, data, q)
         for task in ik.tasks.values():
             target = None
-            if task.needs_target:
+            if isinstance(task, RelativePoseTask):
+                target = _random_target(rng, task.relative_pose(data))
+            elif task.needs_target:
                 target = _random_target(rng, pin.SE3(data.oMf[task.frame_id]))
             pin.computeJointJacobians(model, data, q)
             _e, J = task.evaluate(q, data, target)

@@ -30,9 +30,13 @@ def test_astro_has_apptroniks_17_dof_layout(ik_astro: RobotModel) -> None:
         "head": 3,
         "left_arm": 6,
         "right_arm": 6,
+        "arms": 12,
     }
-    members = [j for v in sets.values() for j in v]
+    # The operator sets partition the joints; ``arms`` (the hand-offset lock's relative task)
+    # is exactly both arms.
+    members = [j for k, v in sets.items() if k != "arms" for j in v]
     assert sorted(members) == sorted(ik_astro.joint_names)
+    assert sets["arms"] == sets["left_arm"] + sets["right_arm"]
     for hand in ik_astro.config.hands.values():
         assert ik_astro.model.existFrame(hand.palm_frame)
         assert ik_astro.model.existFrame(hand.tool_frame)
@@ -81,6 +85,16 @@ def test_builtin_config_and_unknown_name() -> None:
 
 def test_task_registry_matches_config_schema() -> None:
     assert set(TASK_TYPES) == set(get_args(TaskType))
+
+
+def test_both_robots_name_a_relative_hand_lock_task(
+    ik_astro: RobotModel, ik_twin7: RobotModel
+) -> None:
+    for robot in (ik_astro, ik_twin7):
+        task = robot.config.tasks[robot.config.hand_lock_task]
+        hands = robot.config.hands
+        assert task.type == "relative_pose" and not task.tracker
+        assert (task.frame, task.frame_b) == (hands["left"].palm_frame, hands["right"].palm_frame)
 
 
 def test_second_robot_of_another_shape_loads(ik_twin7: RobotModel) -> None:
@@ -155,6 +169,17 @@ def _set(path: str, val: Any) -> Any:
         (_set("ik.backend", "osqp"), "ik.backend", "valid choices: 'piqp_dense', 'qpsolvers'"),
         (_set("hands.left.task", "lh"), "hands.left.task", "left_hand"),
         (_set("base_frame", "head"), "base_frame", "fixed to the universe"),
+        (
+            _set("tasks.hand_pair.frame_b", ""),
+            "tasks.hand_pair.frame_b",
+            "required for task type 'relative_pose'",
+        ),
+        (_set("tasks.hand_pair.frame_b", "right_plam"), "tasks.hand_pair.frame_b", "right_palm"),
+        (_set("tasks.hand_pair.frame_b", "left_palm"), "tasks.hand_pair.frame_b", "must differ"),
+        (_set("tasks.hand_pair.tracker", "left"), "tasks.hand_pair.tracker", "must be empty"),
+        (_set("tasks.left_hand.frame_b", "right_palm"), "tasks.left_hand.frame_b", "only for"),
+        (_set("hand_lock_task", "left_hand"), "hand_lock_task", "valid choices: hand_pair"),
+        (_set("hand_lock_task", "lock"), "hand_lock_task", "not a relative_pose task"),
     ],
 )
 def test_bad_config_names_key_and_choices(tmp_path: Path, edit: Any, key: str, reason: str) -> None:

@@ -2,7 +2,8 @@
 avoidance, joint limits as bounds, one dense QP per control step (see ``docs/ik.md``).
 
 Modules, one job each:
-    * :mod:`.tasks`: task types (pose, orientation, position_axis, yaw, posture) + registry.
+    * :mod:`.tasks`: task types (pose, orientation, position_axis, yaw, posture,
+      relative_pose) + registry.
     * :mod:`.barriers`: relaxed log barrier and the self-collision barrier on signed distances.
     * :mod:`.limits`: joint position and velocity limits as velocity bounds.
     * :mod:`.solver`: :class:`TeleopIk`, which assembles the QP, solves it and integrates.
@@ -11,11 +12,17 @@ Modules, one job each:
 from astro_teleop.services.ik_server.ik.barriers import SelfCollisionBarrier, relaxed_barrier
 from astro_teleop.services.ik_server.ik.limits import velocity_bounds
 from astro_teleop.services.ik_server.ik.solver import IkStep, TeleopIk, solve_box_qp
-from astro_teleop.services.ik_server.ik.tasks import TASK_TYPES, Task, make_task
+from astro_teleop.services.ik_server.ik.tasks import (
+    TASK_TYPES,
+    RelativePoseTask,
+    Task,
+    make_task,
+)
 
 __all__ = [
     "TASK_TYPES",
     "IkStep",
+    "RelativePoseTask",
     "SelfCollisionBarrier",
     "Task",
     "TeleopIk",

@@ -40,7 +40,7 @@ import qpsolvers
 from astro_teleop.common.robot_model import RobotModel
 from astro_teleop.services.ik_server.ik.barriers import SelfCollisionBarrier
 from astro_teleop.services.ik_server.ik.limits import velocity_bounds
-from astro_teleop.services.ik_server.ik.tasks import Task, make_task
+from astro_teleop.services.ik_server.ik.tasks import RelativePoseTask, Task, make_task
 
 _log = logging.getLogger(__name__)
 
@@ -179,20 +179,34 @@ class TeleopIk:
         return self._aux_barrier.distances(self._aux_data)
 
     def task_poses(self, q: np.ndarray) -> dict[str, pin.SE3]:
-        """Current pose, in the base frame, of the frame of every task that has one."""
+        """Current pose, in the base frame, of the frame of every single-frame task.
+
+        Relative tasks are left out (their value is no base-frame pose, and passing every
+        entry back as a target must not engage them): see :meth:`relative_poses`.
+        """
         pin.forwardKinematics(self.model, self._aux_data, q)
         base_inv = self.base_placement.inverse()
         out = {}
         for name, task in self.tasks.items():
-            if task.frame_id >= 0:
+            if task.frame_id >= 0 and task.target_in_base:
                 oMf = pin.updateFramePlacement(self.model, self._aux_data, task.frame_id)
                 out[name] = base_inv * oMf
         return out
 
+    def relative_poses(self, q: np.ndarray) -> dict[str, pin.SE3]:
+        """Current value ``T_a^-1 T_b`` of every ``relative_pose`` task (frame-free)."""
+        pin.forwardKinematics(self.model, self._aux_data, q)
+        return {
+            name: task.relative_pose(self._aux_data)
+            for name, task in self.tasks.items()
+            if isinstance(task, RelativePoseTask)
+        }
+
     def step(
         self, q: np.ndarray, targets: Mapping[str, pin.SE3], dt_s: float | None = None
     ) -> IkStep:
-        """One control step from ``q`` [rad] towards ``targets`` (task name -> base-frame pose).
+        """One control step from ``q`` [rad] towards ``targets`` (task name -> base-frame pose;
+        for a ``relative_pose`` task, the relative pose ``T_a^-1 T_b``).
 
         A task with no target is inactive this step: its joints are only regularised (they
         hold), unless a barrier or a violated limit moves them. Unknown task names raise
@@ -221,7 +235,7 @@ class TeleopIk:
                 continue
             if target is None:
                 M = None
-            elif self._base_is_identity:
+            elif self._base_is_identity or not task.target_in_base:
                 M = target.homogeneous
             else:
                 M = (self.base_placement * target).homogeneous

@@ -5,6 +5,7 @@ Conventions shared by every task:
       also runs forward kinematics); each task updates its own frame placement.
     * Targets arrive in Pinocchio's world frame (the solver maps them from the base frame with
       ``world_T_base``); task *values* are read in the same frame, so ``e = target - value``.
+      Relative tasks (``target_in_base = False``) take a frame-free relative pose as is.
     * The returned Jacobian is ``J = -de/dq`` (exact, including the log map), so to first order
       ``e(q + qdot dt) = e(q) - J qdot dt`` and the task asks for ``J qdot = K_p e``.
     * Columns of joints outside the task's joint set are exactly zero (``J S``, ``S`` the
@@ -46,6 +47,9 @@ class Task(ABC):
     dim: int
     needs_target: ClassVar[bool] = True
     """False for tasks that are active every step without a target (posture)."""
+    target_in_base: ClassVar[bool] = True
+    """True if the target is a pose in the base frame (mapped to the world by the solver);
+    False for frame-free targets (relative_pose: the pose of one frame in another)."""
 
     def __init__(self, name: str, config: TaskConfig, robot: RobotModel) -> None:
         self.name = name
@@ -268,12 +272,73 @@ class PostureTask(Task):
         J[:] = self._J
 
 
+class RelativePoseTask(Task):
+    """6-D pose of ``frame_b`` in ``frame``: ``T_rel = T_a^-1 T_b`` (both arms, for the lock).
+
+    ``R_rel = R_a^T R_b``, ``p_rel = R_a^T d`` with ``d = p_b - p_a`` (world). The target
+    ``(R_t, p_t)`` is a relative pose too (independent of the base frame), and
+    ``e = [p_t - p_rel, log3(R_t R_rel^T)]``: rows 0-2 [m] in frame ``a``'s axes, rows 3-5
+    [rad]. With ``J_v, J_w`` the LOCAL_WORLD_ALIGNED Jacobians of each frame,
+    ``d/dt R_a^T = -R_a^T [w_a]_x`` gives ``dp_rel/dt = R_a^T (v_b - v_a + [d]_x w_a)`` and
+    ``d/dt R_rel = [w_rel]_x R_rel`` with ``w_rel = R_a^T (w_b - w_a)``, so, as for ``pose``::
+
+        J = [R_a^T (J_v,b - J_v,a + [d]_x J_w,a);  Jlog3(R_t R_rel^T) R_a^T (J_w,b - J_w,a)] S
+
+    Joints that move both frames rigidly (a common torso) get zero columns by construction.
+    Orientation rows weigh ``weight * orientation_weight``.
+    """
+
+    dim = 6
+    target_in_base = False
+
+    def __init__(self, name: str, config: TaskConfig, robot: RobotModel) -> None:
+        super().__init__(name, config, robot)
+        self.frame_b_id = robot.frame_id(config.frame_b, f"tasks.{name}.frame_b")
+        self.row_weights[3:] *= config.orientation_weight
+        self.saturation_groups = [
+            (slice(0, 3), config.max_position_error_m),
+            (slice(3, 6), config.max_orientation_error_rad),
+        ]
+
+    def relative_pose(self, data: pin.Data) -> pin.SE3:
+        """``T_a^-1 T_b`` from the joint placements in ``data`` (updates both frames)."""
+        Ma = pin.updateFramePlacement(self.model, data, self.frame_id)
+        Mb = pin.updateFramePlacement(self.model, data, self.frame_b_id)
+        return Ma.actInv(Mb)
+
+    def evaluate_into(
+        self,
+        q: np.ndarray,
+        data: pin.Data,
+        target: np.ndarray | None,
+        e: np.ndarray,
+        J: np.ndarray,
+    ) -> None:
+        if target is None:
+            raise ValueError(f"task {self.name!r} needs a target")
+        Ma = pin.updateFramePlacement(self.model, data, self.frame_id).homogeneous
+        Mb = pin.updateFramePlacement(self.model, data, self.frame_b_id).homogeneous
+        Ra_T = Ma[:3, :3].T
+        d = Mb[:3, 3] - Ma[:3, 3]
+        R_rel = Ra_T @ Mb[:3, :3]
+        E = target[:3, :3] @ R_rel.T
+        e[:3] = target[:3, 3] - Ra_T @ d
+        e[3:] = pin.log3(E)
+        Ja = pin.getFrameJacobian(self.model, data, self.frame_id, pin.LOCAL_WORLD_ALIGNED)
+        Jb = pin.getFrameJacobian(self.model, data, self.frame_b_id, pin.LOCAL_WORLD_ALIGNED)
+        Jw = Jb[3:] - Ja[3:]
+        Jv = Jb[:3] - Ja[:3] + pin.skew(d) @ Ja[3:]
+        np.matmul(Ra_T, Jv, out=J[:3])
+        np.matmul(pin.Jlog3(E) @ Ra_T, Jw, out=J[3:])
+
+
 TASK_TYPES: dict[str, type[Task]] = {
     "pose": PoseTask,
     "orientation": OrientationTask,
     "position_axis": PositionAxisTask,
     "yaw": YawTask,
     "posture": PostureTask,
+    "relative_pose": RelativePoseTask,
 }
 """Registry: config ``type`` -> task class (keys match ``robot_model.TaskType``)."""
 
