@@ -1,7 +1,7 @@
 """The robot's neutral task-frame poses, which the operator's calibration pose maps onto.
 
-For each tracker, the frame of the first robot-config task driven by it (``tasks.<name>.tracker``;
-``headset``/``head`` -> head, ``left_controller``/``left`` -> left hand, ...), placed by forward
+For each tracker, the frame of the first robot-config task driven by it (``tasks.<name>.tracker``:
+``head`` -> the head frame, ``left`` -> the left hand's frame, ...), placed by forward
 kinematics at ``q_neutral`` and expressed in the robot's base frame. A robot config without a
 waist task maps the waist tracker to the base frame.
 
@@ -20,19 +20,6 @@ import numpy as np
 from astro_teleop.common.config import ConfigError
 
 log = logging.getLogger("astro_teleop.gateway")
-
-TRACKER_ALIASES: dict[str, str] = {
-    "head": "head",
-    "headset": "head",
-    "left": "left",
-    "left_controller": "left",
-    "left_hand": "left",
-    "right": "right",
-    "right_controller": "right",
-    "right_hand": "right",
-    "waist": "waist",
-}
-"""Robot-config tracker names -> wire tracker names (``TrackerPose.name``)."""
 
 
 @dataclass
@@ -106,12 +93,8 @@ def load_robot_neutral(robot_config: str | Path | None, base_height_m: float) ->
     rotations: dict[str, np.ndarray] = {}
     frames: dict[str, str] = {}
     for name, task in robot.config.tasks.items():
-        tracker = TRACKER_ALIASES.get(task.tracker)
-        if tracker is None:
-            if task.tracker:
-                log.warning("task %s: tracker %r is not a known tracker", name, task.tracker)
-            continue
-        if tracker in frames or not task.frame:
+        tracker = task.tracker  # a wire tracker name, validated by the robot config
+        if not tracker or tracker in frames or not task.frame:
             continue
         T = base_inv * data.oMf[robot.frame_id(task.frame, f"tasks.{name}.frame")]
         positions[tracker] = np.array(T.translation)
