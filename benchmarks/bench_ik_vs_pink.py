@@ -16,9 +16,11 @@ its barrier is a CBF inequality rather than a cost.
 
 The two runs are interleaved step by step so that both see the same machine load.
 
-Run:  python benchmarks/bench_ik_vs_pink.py [--steps 1500] [--dt 0.004]
-Prints per-step median and p99 [ms] for both, their ratio, the minimum signed distance each
-reached over the run (same checked pairs) and, for context, the mean palm-to-target distance.
+Run:  python benchmarks/bench_ik_vs_pink.py [--steps 1500] [--dt 0.004] [--safety-margin-m 0.02]
+Prints side by side, for both: per-step median and p99 [ms] and their ratio, the minimum signed
+distance reached over the run (same checked pairs) and the mean palm-to-target distance (the
+clearance / reach trade-off), plus the 1-minute load average. ``--safety-margin-m`` and
+``--barrier-weight`` override TeleopIk's barrier for trade-off studies.
 """
 
 from __future__ import annotations
@@ -26,6 +28,7 @@ from __future__ import annotations
 import argparse
 import gc
 import math
+import os
 import time
 from collections.abc import Generator
 
@@ -205,17 +208,44 @@ def run_pink(robot: RobotModel, steps: int, dt_s: float, period_s: float) -> Run
     }
 
 
+def _load_1min() -> float:
+    """1-minute load average (the machine is shared: p99 depends on it)."""
+    return os.getloadavg()[0]
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=1500, help="control steps per IK")
     parser.add_argument("--dt", type=float, default=0.004, help="control period [s]")
     parser.add_argument("--period", type=float, default=6.0, help="script period [s]")
+    parser.add_argument(
+        "--safety-margin-m",
+        type=float,
+        default=None,
+        help="override collision.safety_margin_m of TeleopIk [m] (trade-off studies)",
+    )
+    parser.add_argument(
+        "--barrier-weight",
+        type=float,
+        default=None,
+        help="override collision.barrier.weight of TeleopIk [cost] (trade-off studies)",
+    )
     args = parser.parse_args()
     robot = load_robot(builtin_robot_config("astro"))
+    col = robot.config.collision
+    if args.safety_margin_m is not None:
+        col.safety_margin_m = args.safety_margin_m
+    if args.barrier_weight is not None:
+        col.barrier.weight = args.barrier_weight
+    n_tasks = len(scripted_targets(TeleopIk(robot).task_poses(robot.q_neutral), 0.0, 1.0))
     print(
         f"robot {robot.config.name}: {robot.nv} DoF, {len(robot.collision_pairs)} collision "
-        f"pairs, {len(robot.config.tasks)} tasks, {args.steps} steps at dt = {args.dt * 1e3:g} ms"
+        f"pairs, {n_tasks} tasks, {args.steps} steps at dt = {args.dt * 1e3:g} ms; TeleopIk "
+        f"barrier: safety margin {col.safety_margin_m * 1e3:g} mm, weight {col.barrier.weight:g},"
+        f" activation {col.activation_distance_m * 1e3:g} mm, look-ahead "
+        f"{col.barrier.horizon_s * 1e3:g} ms"
     )
+    load_before = _load_1min()
     # Interleaved step by step, so both see the same machine load (these VMs are shared).
     runs = [
         run_teleop_ik(robot, args.steps, args.dt, args.period),
@@ -235,18 +265,30 @@ def main() -> None:
     finally:
         gc.enable()
     ours, theirs = results
-    rows = []
-    for name, res in (("astro-teleop TeleopIk", ours), ("pink 4.4", theirs)):
+    stats = []
+    for res in (ours, theirs):
         t_ms = res["times"] * 1e3
-        rows.append((name, np.median(t_ms), np.percentile(t_ms, 99), res["min_distance_m"]))
-        print(
-            f"{name:22s} median {np.median(t_ms):6.3f} ms   p99 {np.percentile(t_ms, 99):6.3f} ms"
-            f"   min signed distance {res['min_distance_m'] * 1e3:7.2f} mm"
-            f"   mean hand error {res['hand_error_m'] * 1e3:6.1f} mm   failures {res['failures']}"
+        stats.append(
+            {
+                "median step [ms]": float(np.median(t_ms)),
+                "p99 step [ms]": float(np.percentile(t_ms, 99)),
+                "min signed distance [mm]": res["min_distance_m"] * 1e3,
+                "mean hand-target distance [mm]": res["hand_error_m"] * 1e3,
+                "failed solves": float(res["failures"]),
+            }
         )
+    print(f"load average (1 min): {load_before:.2f} before, {_load_1min():.2f} after")
+    print(f"{'':32s} {'TeleopIk':>10s} {'pink 4.4':>10s}")
+    for key in stats[0]:
+        print(f"{key:32s} {stats[0][key]:10.3f} {stats[1][key]:10.3f}")
+    med = stats[1]["median step [ms]"] / stats[0]["median step [ms]"]
+    p99 = stats[1]["p99 step [ms]"] / stats[0]["p99 step [ms]"]
+    print(f"{'ratio pink / TeleopIk':32s} median {med:.1f}x, p99 {p99:.1f}x")
+    closer = stats[0]["min signed distance [mm]"] < stats[1]["min signed distance [mm]"]
     print(
-        f"ratio pink/ours: median {rows[1][1] / rows[0][1]:.1f}x,"
-        f" p99 {rows[1][2] / rows[0][2]:.1f}x"
+        "TeleopIk came closer to collision than pink"
+        if closer
+        else "TeleopIk never came closer to collision than pink"
     )
 
 

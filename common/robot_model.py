@@ -154,6 +154,9 @@ class CollisionConfig:
 
     activation_distance_m: float = 0.05
     """Pairs farther apart than this [m] contribute nothing (zero value, gradient, Hessian)."""
+    safety_margin_m: float = 0.0
+    """Clearance the barrier keeps [m]: it acts on ``h - safety_margin_m``, so its log pole
+    (before relaxation) sits at this signed distance instead of at contact."""
     ignore: list[tuple[str, str]] = field(default_factory=list)
     """Pairs never checked, by link name or geometry name (in addition to adjacent links)."""
     cylinders_as_capsules: bool = True
@@ -161,10 +164,13 @@ class CollisionConfig:
     barrier: BarrierConfig = field(default_factory=BarrierConfig)
 
     def __post_init__(self) -> None:
-        if self.activation_distance_m <= self.barrier.relaxation_m:
+        if self.safety_margin_m < 0.0:
+            raise ConfigError("safety_margin_m", f"must be >= 0, got {self.safety_margin_m}")
+        if self.activation_distance_m <= self.safety_margin_m + self.barrier.relaxation_m:
             raise ConfigError(
                 "activation_distance_m",
-                f"must exceed barrier.relaxation_m ({self.barrier.relaxation_m}), "
+                "must exceed safety_margin_m + barrier.relaxation_m "
+                f"({self.safety_margin_m + self.barrier.relaxation_m:g}), "
                 f"got {self.activation_distance_m}",
             )
 

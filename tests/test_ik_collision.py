@@ -81,15 +81,17 @@ def _swap_hands(start: dict[str, pin.SE3], a: float) -> dict[str, pin.SE3]:
     ids=["hand_through_torso", "hand_through_other_hand_and_forearm", "hand_into_head", "swap"],
 )
 def test_adversarial_targets_never_collide(ik_astro: RobotModel, script: Script, arm: str) -> None:
-    """No contact ever, and the driven arm ends pressed against the obstacle: within 3.5 cm,
-    where the barrier (activation 5 cm) balances the saturated task pull, so the hand gets as
+    """No contact ever, no pair inside the safety margin ``m`` (2 cm for Astro), and the driven
+    arm ends pressed against the obstacle: within 2.5 cm beyond the margin, where the barrier
+    (zero at ``m``, activation 5 cm) balances the saturated task pull, so the hand gets as
     close to its target as the geometry and the barrier's margin allow."""
     ik = TeleopIk(ik_astro)
+    margin = ik.barrier.margin_m
     _, min_distances, active = _drive(ik, script)
-    assert min(min_distances) >= 0.0
+    assert min(min_distances) >= margin
     final = [(a, b, d) for a, b, d in active[-1] if a.startswith(arm) or b.startswith(arm)]
     assert final, "the driven arm should end in contact range of the obstacle"
-    assert min(d for _, _, d in final) < 0.035
+    assert min(d for _, _, d in final) < margin + 0.025
 
 
 def _random_script(seed: int, robot: RobotModel) -> Callable[[int, dict[str, pin.SE3]], dict]:
@@ -135,7 +137,8 @@ def test_random_target_sequences_never_collide(ik_astro: RobotModel, dt_s: float
         assert np.all(q >= ik_astro.q_lower - 1e-9) and np.all(q <= ik_astro.q_upper + 1e-9)
         assert np.all(np.abs(s.qdot) <= ik_astro.v_max + 1e-9)
         closest = min(closest, d)
-    assert closest < 0.03  # the barriers were exercised
+    margin = ik.barrier.margin_m
+    assert margin <= closest < margin + 0.015  # barriers exercised, margin kept
     assert ik.failures == 0
 
 

@@ -149,10 +149,11 @@ def test_relaxed_barrier_derivatives_and_continuity() -> None:
 
 
 def test_barrier_qp_gradient_matches_finite_differences(ik_astro: RobotModel) -> None:
-    """``c_add = d/dx sum_j B(h_j(q + tau x))`` at ``x = 0``; ``P_add`` is the Gauss-Newton
-    Hessian ``tau^2 G^T diag(B'') G`` (symmetric positive semi-definite)."""
+    """``c_add = d/dx sum_j B(h_j(q + tau x) - m)`` at ``x = 0`` (``m`` the safety margin);
+    ``P_add`` is the Gauss-Newton Hessian ``tau^2 G^T diag(B'') G`` (symmetric PSD)."""
     robot = ik_astro
     barrier = SelfCollisionBarrier(robot)
+    assert barrier.margin_m > 0.0  # the shifted barrier is what is checked
     model, data = robot.model, robot.model.createData()
     q = robot.q_from_dict(
         {"left_shoulder_roll": -0.25, "left_shoulder_yaw": -0.9, "left_elbow": 1.9}
@@ -164,10 +165,7 @@ def test_barrier_qp_gradient_matches_finite_differences(ik_astro: RobotModel) ->
 
     def cost(x: np.ndarray) -> float:
         pin.forwardKinematics(model, data, pin.integrate(model, q, barrier.horizon_s * x))
-        hx = barrier.distances(data)
-        return float(
-            relaxed_barrier(hx, barrier.mu, barrier.activation_m, barrier.delta_m)[0].sum()
-        )
+        return float(barrier.cost(barrier.distances(data))[0].sum())
 
     grad_fd = np.zeros(robot.nv)
     for k in range(robot.nv):

@@ -166,6 +166,16 @@ def _set(path: str, val: Any) -> Any:
             "collision.activation_distance_m",
             "must exceed",
         ),
+        (
+            _set("collision.safety_margin_m", -0.01),
+            "collision.safety_margin_m",
+            "must be >= 0",
+        ),
+        (
+            _set("collision.safety_margin_m", 0.045),
+            "collision.activation_distance_m",
+            "must exceed safety_margin_m + barrier.relaxation_m",
+        ),
         (_set("ik.backend", "osqp"), "ik.backend", "valid choices: 'piqp_dense', 'qpsolvers'"),
         (_set("hands.left.task", "lh"), "hands.left.task", "left_hand"),
         (_set("base_frame", "head"), "base_frame", "fixed to the universe"),

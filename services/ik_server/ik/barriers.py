@@ -91,6 +91,7 @@ class SelfCollisionBarrier:
         self.geom_data = pin.GeometryData(self.geom_model)
         cfg = robot.config.collision
         self.activation_m = cfg.activation_distance_m
+        self.margin_m = cfg.safety_margin_m
         self.delta_m = cfg.barrier.relaxation_m
         self.mu = cfg.barrier.weight
         self.horizon_s = cfg.barrier.horizon_s
@@ -122,6 +123,12 @@ class SelfCollisionBarrier:
         pin.updateGeometryPlacements(self.model, data, self.geom_model, self.geom_data)
         pin.computeDistances(self.geom_model, self.geom_data)
         return np.array([r.min_distance for r in self.results])
+
+    def cost(self, h: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``B(h - m)``, ``B'``, ``B''`` per pair: the relaxed barrier shifted by the safety
+        margin ``m`` (activation distance ``d_a`` still measured in ``h``)."""
+        m = self.margin_m
+        return relaxed_barrier(np.asarray(h) - m, self.mu, self.activation_m - m, self.delta_m)
 
     def gradients(self, data: pin.Data, pairs: np.ndarray) -> np.ndarray:
         """``dh/dq`` of the given pairs (rows, shape ``(len(pairs), nv)``) [m/rad].
@@ -160,7 +167,10 @@ class SelfCollisionBarrier:
         if active.size == 0:
             return active, np.zeros((0, nv)), np.zeros((nv, nv)), np.zeros(nv)
         G = self.gradients(data, active)
-        slope, curv = barrier_slope_curvature(h[active], self.mu, self.activation_m, self.delta_m)
+        m = self.margin_m
+        slope, curv = barrier_slope_curvature(
+            h[active] - m, self.mu, self.activation_m - m, self.delta_m
+        )
         tau = self.horizon_s
         P_add = (tau * tau) * (G.T * curv) @ G
         c_add = tau * (G.T @ slope)
