@@ -117,6 +117,9 @@ def test_hand_lock_keeps_relative_pose_while_the_pair_moves_and_release_is_smoot
     shaper.update(_frame(trackers), robot_poses, fresh=True)
     locked = shaper.update(_frame(trackers, lock=True), robot_poses, fresh=True)
     rel0 = locked["left_hand"].inverse() * locked["right_hand"]
+    # The lock holds the relative pose the robot's hands have, which the IK's relative task gets.
+    rel_robot = robot_poses["left_hand"].inverse() * robot_poses["right_hand"]
+    assert _same(rel0, rel_robot, 1e-9, 1e-9) and _same(shaper.locked_relative, rel_robot)
     last = locked
     for _ in range(50):
         # Controllers move independently (noisy); the pair must stay rigid.
@@ -125,10 +128,14 @@ def test_hand_lock_keeps_relative_pose_while_the_pair_moves_and_release_is_smoot
         rel = last["left_hand"].inverse() * last["right_hand"]
         assert _same(rel, rel0, 1e-9, 1e-9)
     assert shaper.locked
-    released = shaper.update(_frame(trackers), robot_poses, fresh=True)
+    # Release where the robot's hands are (they may not have reached the locked targets).
+    lagging = {k: T * pin.exp6(np.full(6, 0.01)) for k, T in last.items()} | {
+        "head": robot_poses["head"]
+    }
+    released = shaper.update(_frame(trackers), lagging, fresh=True)
     for task in ("left_hand", "right_hand"):
-        assert _same(released[task], last[task]), "release must not jump"
-    assert not shaper.locked
+        assert _same(released[task], lagging[task]), "release must not jump"
+    assert not shaper.locked and shaper.locked_relative is None
 
 
 def test_pose_conversion_round_trips_and_normalises() -> None:

@@ -99,7 +99,7 @@ class IkServer:
         self.ik = TeleopIk(robot, dt_s=self.dt_s)
         self.bindings = task_bindings(robot, config.clutch_groups)
         self.shaper = TargetShaper(self.bindings, hand_tasks(robot))
-        self.hand_lock_task: str = getattr(robot.config, "hand_lock_task", "")
+        self.hand_lock_task = robot.config.hand_lock_task
         self.grasp_types = list(robot.config.grasp_types)
         self.drops = DropCounter()
         names = list(robot.joint_names)

@@ -10,7 +10,7 @@ since the anchor applied to ``T_r0`` in the base frame::
 
 so engaging never makes the robot jump, and a task that is not active has no target and holds.
 
-Hand-offset lock: on engaging, the two hand targets ``T_L0, T_R0`` and the controllers' mean
+Hand-offset lock: on engaging, the two hands' current poses ``T_L0, T_R0`` and the controllers' mean
 frame ``M0`` (mean position, rotation halfway along the geodesic between the two) are stored;
 while locked, the mean frame's motion (``dp = p_M - p_M0``, ``dR = R_M R_M0^T``) moves the pair
 rigidly about its centre ``c0 = (p_L0 + p_R0) / 2``::
@@ -20,7 +20,7 @@ rigidly about its centre ``c0 = (p_L0 + p_R0) / 2``::
 which keeps ``T_L^-1 T_R`` exactly constant in the targets; the IK server also hands
 :attr:`TargetShaper.locked_relative` to the robot's relative-pose task (``hand_lock_task``), so
 the pair stays rigid even when one arm lags or meets a limit. Releasing re-anchors both hands
-at their locked targets, so it causes no jump either.
+at their current poses, so it causes no jump either.
 """
 
 from __future__ import annotations
@@ -135,7 +135,7 @@ class TargetShaper:
                 anchor = _Anchor(tracker=tracker, robot=current[b.task])
                 self._anchors[b.task] = anchor
             targets[b.task] = self._relative(anchor, tracker)
-        self._apply_hand_lock(live and op.hand_lock, targets, poses)
+        self._apply_hand_lock(live and op.hand_lock, targets, poses, current)
         self.targets = targets
         return targets
 
@@ -159,7 +159,11 @@ class TargetShaper:
         return by_task[self.hand_tasks[0]], by_task[self.hand_tasks[1]]
 
     def _apply_hand_lock(
-        self, want: bool, targets: dict[str, pin.SE3], poses: Mapping[str, pin.SE3]
+        self,
+        want: bool,
+        targets: dict[str, pin.SE3],
+        poses: Mapping[str, pin.SE3],
+        current: Mapping[str, pin.SE3],
     ) -> None:
         trackers = self._hand_trackers()
         if trackers is None or self.hand_tasks is None:
@@ -169,7 +173,9 @@ class TargetShaper:
         if want and both:
             mean = _mean_frame(poses[trackers[0]], poses[trackers[1]])
             if self._lock is None:
-                self._lock = _Lock(left0=targets[lt], right0=targets[rt], mean0=mean)
+                # Lock the pose the robot's hands have now (what the operator sees), not the
+                # targets, which may lead it if an arm lags or is at its reach.
+                self._lock = _Lock(left0=current[lt], right0=current[rt], mean0=mean)
             lock = self._lock
             dR = mean.rotation @ lock.mean0.rotation.T
             dp = mean.translation - lock.mean0.translation
@@ -179,11 +185,12 @@ class TargetShaper:
             self.locked = True
             return
         if self._lock is not None:
-            # Released (or a hand dropped out): continue relative motion from the locked targets.
+            # Released (or a hand dropped out): continue relative motion from where the hands
+            # are, not from the locked targets: a pair that could not reach its targets (an arm
+            # at its reach) must not jump there.
             for task, tracker in ((lt, trackers[0]), (rt, trackers[1])):
                 if task in targets and tracker in poses:
-                    held = self.targets.get(task, targets[task])
-                    self._anchors[task] = _Anchor(tracker=poses[tracker], robot=held)
-                    targets[task] = held
+                    self._anchors[task] = _Anchor(tracker=poses[tracker], robot=current[task])
+                    targets[task] = current[task]
             self._lock = None
         self.locked = False
