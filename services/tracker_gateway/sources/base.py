@@ -13,6 +13,8 @@ its own typed config dataclass, never by ``if/elif`` on names.
 from __future__ import annotations
 
 import abc
+import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -67,6 +69,36 @@ class TrackerSource(abc.ABC):
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class LatestSample:
+    """Hand-over of the newest sample from a producer thread (a VR runtime loop, a WebSocket
+    server) to the gateway's :meth:`TrackerSource.read`: the reader gets each sample at most
+    once and never an older one; a sample not read before the next arrives is superseded."""
+
+    def __init__(self) -> None:
+        self._cond = threading.Condition()
+        self._latest: RawTrackerSample | None = None
+        self._read_seq = -1
+        self.superseded = 0
+
+    def put(self, sample: RawTrackerSample) -> None:
+        with self._cond:
+            if self._latest is not None and self._latest.seq > self._read_seq:
+                self.superseded += 1
+            self._latest = sample
+            self._cond.notify_all()
+
+    def read(self, timeout_s: float) -> RawTrackerSample | None:
+        """The newest sample not read yet, waiting up to ``timeout_s`` [s]; None if none."""
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while self._latest is None or self._latest.seq <= self._read_seq:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0 or not self._cond.wait(remaining):
+                    return None
+            self._read_seq = self._latest.seq
+            return self._latest
 
 
 class TrackerSourceError(RuntimeError):

@@ -24,7 +24,6 @@ import importlib
 import logging
 import os
 import threading
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import ModuleType
@@ -33,6 +32,7 @@ from typing import Any, Literal
 from astro_teleop.common.config import ConfigError
 from astro_teleop.common.messages import ControllerInput, Side, now_ns
 from astro_teleop.services.tracker_gateway.sources.base import (
+    LatestSample,
     RawTrackerSample,
     TrackerSource,
     TrackerSourceError,
@@ -143,9 +143,7 @@ class OpenXRSource(TrackerSource):
 
     def __init__(self, config: OpenXRConfig) -> None:
         self.config = config
-        self._cond = threading.Condition()
-        self._latest: RawTrackerSample | None = None
-        self._read_seq = -1
+        self._samples = LatestSample()
         self._seq = 0
         self._stop = threading.Event()
         self._ready = threading.Event()
@@ -185,14 +183,7 @@ class OpenXRSource(TrackerSource):
             ) from err
 
     def read(self, timeout_s: float) -> RawTrackerSample | None:
-        deadline = time.monotonic() + timeout_s
-        with self._cond:
-            while self._latest is None or self._latest.seq <= self._read_seq:
-                remaining = deadline - time.monotonic()
-                if remaining <= 0 or not self._cond.wait(remaining):
-                    return None
-            self._read_seq = self._latest.seq
-            return self._latest
+        return self._samples.read(timeout_s)
 
     def close(self) -> None:
         self._stop.set()
@@ -276,9 +267,7 @@ class OpenXRSource(TrackerSource):
                 sample.poses["waist"] = waist
         self._previous = dict(sample.controllers)
         self.frames += 1
-        with self._cond:
-            self._latest = sample
-            self._cond.notify_all()
+        self._samples.put(sample)
 
 
 class _Rig:

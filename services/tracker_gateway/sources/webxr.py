@@ -52,6 +52,7 @@ from astro_teleop.common.config import ConfigError
 from astro_teleop.common.messages import now_ns
 from astro_teleop.common.runtime import RateMeter
 from astro_teleop.services.tracker_gateway.sources.base import (
+    LatestSample,
     RawTrackerSample,
     TrackerSource,
     TrackerSourceError,
@@ -168,9 +169,7 @@ class WebXRSource(TrackerSource):
 
     def __init__(self, config: WebXRConfig) -> None:
         self.config = config
-        self._cond = threading.Condition()
-        self._latest: RawTrackerSample | None = None
-        self._read_seq = -1
+        self._samples = LatestSample()
         self._seq = 0
         self._thread: threading.Thread | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -190,7 +189,6 @@ class WebXRSource(TrackerSource):
         self.refused = 0
         self.takeovers = 0
         self.frames = 0
-        self.superseded = 0
         self.last_error = ""
         self.last_rtt_ms: float | None = None
 
@@ -232,14 +230,12 @@ class WebXRSource(TrackerSource):
         log.info("WebXR page at %s (WebSocket %s)", self.url, WS_PATH)
 
     def read(self, timeout_s: float) -> RawTrackerSample | None:
-        deadline = time.monotonic() + timeout_s
-        with self._cond:
-            while self._latest is None or self._latest.seq <= self._read_seq:
-                remaining = deadline - time.monotonic()
-                if remaining <= 0 or not self._cond.wait(remaining):
-                    return None
-            self._read_seq = self._latest.seq
-            return self._latest
+        return self._samples.read(timeout_s)
+
+    @property
+    def superseded(self) -> int:
+        """Samples replaced by a newer one before the gateway read them."""
+        return self._samples.superseded
 
     def close(self) -> None:
         loop, stop, thread = self._loop, self._stop, self._thread
@@ -270,7 +266,7 @@ class WebXRSource(TrackerSource):
                 "rejected": dict(self.rejected),
                 "refused": self.refused,
                 "takeovers": self.takeovers,
-                "superseded": self.superseded,
+                "superseded": self._samples.superseded,
                 "last_error": self.last_error,
             }
 
@@ -510,14 +506,12 @@ class WebXRSource(TrackerSource):
             self.frames += 1
             self.last_rtt_ms = frame.rtt_ms
         self._rate.tick()
-        with self._cond:
-            if self._latest is not None and self._latest.seq > self._read_seq:
-                self.superseded += 1
-            self._seq += 1
-            self._latest = RawTrackerSample(
+        self._seq += 1
+        self._samples.put(
+            RawTrackerSample(
                 sensed_ns=sensed_ns, poses=poses, controllers=controllers, seq=self._seq
             )
-            self._cond.notify_all()
+        )
 
     def _count(self, exc: ProtocolError) -> None:
         with self._stats_lock:
