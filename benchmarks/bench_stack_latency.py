@@ -35,6 +35,7 @@ from astro_teleop.common.messages import (
 )
 from astro_teleop.common.runtime import Inbox
 from astro_teleop.common.zenoh_session import ZenohConfig, open_session
+from astro_teleop.services.launcher import die_with_parent
 
 
 def _free_port() -> int:
@@ -103,7 +104,9 @@ def main() -> int:
 
     with open_session(ZenohConfig(mode="router", connect=[], listen=[endpoint])):
         procs = [
-            subprocess.Popen([*cli, name, *flags, *extra], start_new_session=True)
+            subprocess.Popen(
+                [*cli, name, *flags, *extra], start_new_session=True, preexec_fn=die_with_parent
+            )
             for name, extra in (
                 ("bridge", []),
                 ("ik", []),

@@ -68,6 +68,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def die_with_parent() -> None:
+    """In a child before exec: get SIGTERM when the launcher dies, even by SIGKILL (Linux), so
+    a killed ``up`` never leaves services running."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+
+        pr_set_pdeathsig = 1
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
+
+
 def child_commands(args: argparse.Namespace, endpoint: str) -> dict[str, list[str]]:
     """The command line of each service (same flags as running them by hand)."""
     base = [sys.executable, "-m", "astro_teleop.services.cli"]
@@ -129,7 +139,9 @@ def run(args: argparse.Namespace) -> int:
         try:
             for name, cmd in child_commands(args, endpoint).items():
                 log.info("starting %s: %s", name, " ".join(cmd))
-                procs[name] = subprocess.Popen(cmd, start_new_session=True)
+                procs[name] = subprocess.Popen(
+                    cmd, start_new_session=True, preexec_fn=die_with_parent
+                )
             print(
                 f"astro-teleop up: preview at http://{args.preview_host}:{args.preview_port}"
                 f"  (Zenoh router {endpoint}; Ctrl-C to stop)",

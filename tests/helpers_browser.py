@@ -18,6 +18,8 @@ import tempfile
 from pathlib import Path
 from types import TracebackType
 
+from astro_teleop.services.launcher import die_with_parent
+
 CHROMIUM_FLAGS = (
     "--headless",
     "--no-sandbox",
@@ -61,6 +63,7 @@ class HeadlessChromium:
             stdout=self._log,
             stderr=subprocess.STDOUT,
             start_new_session=True,
+            preexec_fn=die_with_parent,
         )
 
     def stop(self) -> None:

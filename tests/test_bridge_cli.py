@@ -15,6 +15,7 @@ from netutil import free_port, loopback_router, peer_config
 from astro_teleop.common.keys import Keys
 from astro_teleop.common.messages import JointState
 from astro_teleop.common.zenoh_session import open_session
+from astro_teleop.services.launcher import die_with_parent
 
 CLI = [sys.executable, "-m", "astro_teleop.services.cli", "bridge"]
 
@@ -27,6 +28,7 @@ def spawn(args: list[str]) -> subprocess.Popen[str]:
         stderr=subprocess.STDOUT,
         text=True,
         start_new_session=True,
+        preexec_fn=die_with_parent,
     )
 
 

@@ -19,6 +19,7 @@ from astro_teleop.common.config import ConfigError, load_toml
 from astro_teleop.common.keys import Keys
 from astro_teleop.common.messages import Diagnostics, TrackerFrame, decode, now_ns
 from astro_teleop.common.zenoh_session import open_session
+from astro_teleop.services.launcher import die_with_parent
 from astro_teleop.services.tracker_gateway.config import GatewayConfig
 from astro_teleop.services.tracker_gateway.gateway import TrackerGateway
 from astro_teleop.services.tracker_gateway.recording import read_recording
@@ -207,6 +208,7 @@ def test_subprocess_gateway_records_and_stops_on_sigint_within_2_s(tmp_path):
             stderr=subprocess.PIPE,
             text=True,
             env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            preexec_fn=die_with_parent,
         )
         try:
             assert frames.first.wait(20.0), "no frame from the subprocess gateway"

@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from astro_teleop.common.zenoh_session import ZenohConfig, open_session
+from astro_teleop.services.launcher import die_with_parent
 
 CLI = [sys.executable, "-m", "astro_teleop.services.cli"]
 
@@ -54,6 +55,7 @@ def test_serves_the_page_and_stops_on_sigint_within_2s() -> None:
             stderr=subprocess.PIPE,
             text=True,
             env={**os.environ, "PYTHONUNBUFFERED": "1"},
+            preexec_fn=die_with_parent,
         )
         try:
             line = proc.stdout.readline() if proc.stdout else ""

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
+import threading
 import urllib.request
 
 import numpy as np
@@ -45,3 +49,31 @@ def test_up_runs_the_whole_stack_moves_the_robot_and_stops_within_2s() -> None:
     assert took_s < 2.0, f"stopping took {took_s:.2f} s\n{out[-3000:]}"
     assert proc.returncode == 0, out[-3000:]
     assert f"http://127.0.0.1:{web}" in out
+
+
+def _running_with(marker: str) -> list[str]:
+    out = subprocess.run(["pgrep", "-f", marker], capture_output=True, text=True)
+    return out.stdout.split()
+
+
+def test_a_killed_up_leaves_no_service_running() -> None:
+    port, web = free_port(), free_port()
+    marker = f"tcp/127.0.0.1:{port}"
+    proc = spawn([*CLI, "up", "--port", str(port), "--preview-port", str(web)])
+    try:
+        with observe(marker) as obs:
+            assert obs.wait(lambda: all_services_alive(obs), 60.0), obs.alive
+        assert len(_running_with(marker)) >= 4
+    finally:
+        os.kill(proc.pid, signal.SIGKILL)  # no chance to stop its children itself
+        proc.wait(10)
+        proc.stdout.close()  # type: ignore[union-attr]
+    wait = threading.Event()
+    for _ in range(100):
+        if not _running_with(marker):
+            break
+        wait.wait(0.05)
+    survivors = _running_with(marker)
+    for pid in survivors:  # do not leak them into the rest of the run
+        os.kill(int(pid), signal.SIGKILL)
+    assert survivors == [], "services outlived a killed launcher"

@@ -34,6 +34,7 @@ import numpy as np
 import pytest
 
 from astro_teleop.common.config import from_mapping
+from astro_teleop.services.launcher import die_with_parent
 from astro_teleop.services.tracker_gateway.sources.base import RawTrackerSample
 from astro_teleop.services.tracker_gateway.sources.webxr import WebXRConfig, WebXRSource
 
@@ -64,6 +65,7 @@ class EmulatedHeadset:
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,
             text=True,
+            preexec_fn=die_with_parent,
         )
         self._lines: queue.Queue[str | None] = queue.Queue()
         self._stderr: list[str] = []
