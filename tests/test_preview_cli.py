@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
 import threading
@@ -13,17 +12,12 @@ import urllib.request
 from pathlib import Path
 
 import pytest
+from netutil import free_port
 
 from astro_teleop.common.zenoh_session import ZenohConfig, open_session
 from astro_teleop.services.launcher import die_with_parent
 
 CLI = [sys.executable, "-m", "astro_teleop.services.cli"]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def test_preview_help() -> None:
@@ -46,8 +40,8 @@ def test_bad_config_exits_2_naming_the_key(tmp_path: Path) -> None:
 
 
 def test_serves_the_page_and_stops_on_sigint_within_2s() -> None:
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    port = _free_port()
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    port = free_port()
     with open_session(ZenohConfig(mode="router", connect=[], listen=[endpoint])):
         proc = subprocess.Popen(
             [*CLI, "preview", "--port", str(port), "--connect", endpoint, "--log-level", "WARNING"],

@@ -21,6 +21,7 @@ import pytest
 import viser
 import zenoh
 from helpers_browser import HeadlessChromium, chromium_path
+from netutil import free_port
 
 from astro_teleop.common.messages import (
     Header,
@@ -45,14 +46,6 @@ pytestmark = pytest.mark.skipif(chromium_path() is None, reason="chromium is not
 
 RENDER_H, RENDER_W = 180, 240
 GREEN = (0, 200, 0)
-
-
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 @dataclass
@@ -185,10 +178,10 @@ def count_red_orange(img: np.ndarray) -> int:
 
 @pytest.fixture(scope="module")
 def stack() -> Iterator[Stack]:
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     with open_session(ZenohConfig(mode="router", connect=[], listen=[endpoint])) as _router:
         cfg = PreviewConfig(
-            port=_free_port(),
+            port=free_port(),
             solid_rgb=list(GREEN),
             environment_map="none",  # the default's image-based lighting costs ~6 s on SwiftShader
             zenoh=ZenohConfig(connect=[endpoint]),
