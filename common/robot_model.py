@@ -185,8 +185,15 @@ class IkConfig:
     """``lambda_e``: weight of the task error energy ``E = sum_i w_i |e_i|^2`` in ``W``."""
     backend: Literal["piqp_dense", "qpsolvers"] = "piqp_dense"
     """QP backend: piqp's dense solver called directly, or ``qpsolvers.solve_qp(solver=piqp)``."""
+    max_acceleration_rad_s2: float = 0.0
+    """Joint acceleration limit of the commanded velocity [rad/s^2] (0: none). Match the
+    robot's (the bridge's ``accel_limit_rad_s2``), so the robot can follow what is commanded."""
 
     def __post_init__(self) -> None:
+        if self.max_acceleration_rad_s2 < 0.0:
+            raise ConfigError(
+                "max_acceleration_rad_s2", f"must be >= 0, got {self.max_acceleration_rad_s2}"
+            )
         if self.damping_bias <= 0.0:
             raise ConfigError("damping_bias", f"must be > 0, got {self.damping_bias}")
         if self.damping_error_gain < 0.0:

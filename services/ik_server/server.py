@@ -110,6 +110,7 @@ class IkServer:
         self.latency = LatencyStats()
         self.counters = IkServerCounters()
         self.q_cmd: np.ndarray | None = None
+        self._tracking = False
         self._last_tracker_seq = -1
         self.last_step = None
         self.ready = threading.Event()
@@ -207,6 +208,7 @@ class IkServer:
         if self.q_cmd is None:
             self.q_cmd = np.clip(q_meas, self.robot.q_lower, self.robot.q_upper)
             self.shaper.reset()
+            self.ik.reset_motion(np.asarray(rec.msg.velocity_rad_s))
             self.ready.set()
             log.info("starting from the measured joint state")
         elif np.max(np.abs(self.q_cmd - q_meas)) > self.config.resync_threshold_rad:
@@ -214,6 +216,7 @@ class IkServer:
             log.warning("commanded and measured joints diverged: resynchronising")
             self.q_cmd = np.clip(q_meas, self.robot.q_lower, self.robot.q_upper)
             self.shaper.reset()
+            self.ik.reset_motion(np.asarray(rec.msg.velocity_rad_s))
         return True
 
     def _step(self, frame: TrackerFrame | None, fresh: bool):
@@ -225,6 +228,11 @@ class IkServer:
             targets = {**targets, self.hand_lock_task: relative}
         if not targets:
             self.counters.holds += 1
+            if self._tracking:
+                # Deadman released / everything unclutched: the command stops at once (the
+                # bridge brakes the robot within its own limits), not by an acceleration ramp.
+                self.ik.reset_motion()
+        self._tracking = bool(targets)
         step = self.ik.step(q, targets, self.dt_s)
         if not step.ok:
             self.counters.ik_failures += 1

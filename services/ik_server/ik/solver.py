@@ -39,7 +39,7 @@ import qpsolvers
 
 from astro_teleop.common.robot_model import RobotModel
 from astro_teleop.services.ik_server.ik.barriers import SelfCollisionBarrier
-from astro_teleop.services.ik_server.ik.limits import velocity_bounds
+from astro_teleop.services.ik_server.ik.limits import acceleration_bounds, velocity_bounds
 from astro_teleop.services.ik_server.ik.tasks import RelativePoseTask, Task, make_task
 
 _log = logging.getLogger(__name__)
@@ -134,6 +134,9 @@ class TeleopIk:
         self.q_lower = robot.q_lower.copy()
         self.q_upper = robot.q_upper.copy()
         self.v_max = robot.v_max.copy()
+        self.a_max = robot.config.ik.max_acceleration_rad_s2
+        self.qdot_prev = np.zeros(robot.nv)
+        """Velocity of the previous step [rad/s], for the acceleration limit."""
         self.failures = 0
 
         # Stacked rows of all tasks: slices, weights, gains, selection, saturation groups.
@@ -202,6 +205,11 @@ class TeleopIk:
             if isinstance(task, RelativePoseTask)
         }
 
+    def reset_motion(self, qdot: np.ndarray | None = None) -> None:
+        """Restart the acceleration limit from ``qdot`` (default: at rest), e.g. after the
+        caller restarted from a measured configuration."""
+        self.qdot_prev = np.zeros(self.nv) if qdot is None else np.asarray(qdot, float).copy()
+
     def step(
         self, q: np.ndarray, targets: Mapping[str, pin.SE3], dt_s: float | None = None
     ) -> IkStep:
@@ -259,6 +267,10 @@ class TeleopIk:
         active, G, P_bar, c_bar = self.barrier.qp_terms(data, h)
 
         lb, ub = velocity_bounds(q, self.q_lower, self.q_upper, self.v_max, dt)
+        if self.a_max > 0.0:
+            lb, ub = acceleration_bounds(
+                lb, ub, q, self.q_lower, self.q_upper, self.qdot_prev, self.a_max, dt
+            )
         involved |= (lb > 0.0) | (ub < 0.0)
 
         P = 2.0 * H
@@ -288,6 +300,10 @@ class TeleopIk:
                     _log.warning("IK solve failed (%d failures so far); holding", self.failures)
             else:
                 qdot[idx] = np.minimum(np.maximum(x, lb_r), ub_r)
+        if not ok and self.a_max > 0.0:
+            # A failed solve holds, but never by an impossible stop: brake within a_max.
+            qdot = np.clip(np.zeros(nv), lb, ub)
+        self.qdot_prev = qdot
         q_next = pin.integrate(model, q, qdot * dt)
 
         task_errors = {}
