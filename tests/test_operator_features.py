@@ -85,6 +85,7 @@ class Stack:
     states: Recorder
     ik: TeleopIk
     robot: object
+    endpoint: str
 
     def set(self, poses: dict | None = None, **buttons: bool) -> None:
         """Set tracker poses (VR frame) and scripted buttons (both sides unless prefixed)."""
@@ -155,6 +156,7 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
                 states=Recorder(JointState),
                 ik=TeleopIk(robot),
                 robot=robot,
+                endpoint=ep,
             )
             subs = [
                 session.declare_subscriber(keys.joint_command, st.commands.inbox.on_sample),
@@ -327,3 +329,37 @@ def test_hand_lock_keeps_relative_pose_while_pair_moves_and_rotates(stack: Stack
         for c in st.commands.since(t1)
     )
     assert jump < 2e-3
+
+
+def test_ik_diagnostics_report_solve_time_pairs_and_latency(stack: Stack) -> None:
+    from astro_teleop.common.messages import Diagnostics
+
+    rec = Recorder(Diagnostics)
+    with open_session(peer_config(stack.endpoint)) as session:
+        sub = session.declare_subscriber(Keys().diagnostics("ik"), rec.inbox.on_sample)
+        # Bring the hands together so barrier pairs between them come in range.
+        st = stack
+        L0, R0 = st.neutral["left"], st.neutral["right"]
+        st.set(poses={"left": L0, "right": R0}, enable=False)  # re-anchor at neutral trackers
+        st.settle(0.3)
+        st.set(enable=True)
+        st.settle(0.3)
+        st.set(
+            poses={
+                "left": _moved(L0, dp=(0.0, -0.3, 0.0)),
+                "right": _moved(R0, dp=(0.0, 0.3, 0.0)),
+            },
+            enable=True,
+        )
+        t = st.settle(2.5)
+        sub.undeclare()
+    diag = rec.since(t - 1.0)[-1]
+    stages = {lat.stage for lat in diag.latencies}
+    assert {"ik_solve", "ik_step", "trackers->ik", "sensed->ik"} <= stages
+    assert diag.counters["ik_failures"] == 0 and diag.counters["steps"] > 0
+    pairs = {k: v for k, v in diag.values.items() if k.startswith("pair:")}
+    assert pairs and diag.values["active_pairs"] == len(pairs)
+    # The closest of all checked pairs is among those in range.
+    assert min(pairs.values()) == pytest.approx(diag.values["min_distance_m"], abs=1e-12)
+    st.set(poses={"left": L0, "right": R0})
+    st.settle(1.5)

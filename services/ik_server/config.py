@@ -21,8 +21,8 @@ class IkServerConfig(ServiceBase):
         joint_state_timeout_ms: the server waits for a joint state this fresh before it starts
             commanding, and resynchronises on it when the robot diverged [ms].
         resync_threshold_rad: if the commanded and measured configuration differ by more than
-            this on any joint (the bridge held, or was restarted), restart from the measurement
-            [rad].
+            this on any joint, restart from the measurement; task anchors are kept while the
+            robot is following (it only lags) and reset when it held or faulted [rad].
         clutch_groups: operator joint set -> the robot tasks it engages (task names of the robot
             config). Empty: derived from the robot config's ``[tasks.*].group``.
     """

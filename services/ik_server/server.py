@@ -212,10 +212,21 @@ class IkServer:
             self.ready.set()
             log.info("starting from the measured joint state")
         elif np.max(np.abs(self.q_cmd - q_meas)) > self.config.resync_threshold_rad:
+            # Continue from where the robot is. If it is still following, it only lags (its
+            # acceleration limit): keep the anchors, so the operator's mapping does not drift.
+            # If it held (watchdog, fault), re-anchor: it resumes from where it stopped.
             self.counters.resyncs += 1
-            log.warning("commanded and measured joints diverged: resynchronising")
+            following = rec.msg.mode == "following"
+            log.log(
+                logging.INFO if following else logging.WARNING,
+                "commanded and measured joints diverged (robot %s): restarting from the "
+                "measured state%s",
+                rec.msg.mode,
+                "" if following else ", re-anchoring",
+            )
             self.q_cmd = np.clip(q_meas, self.robot.q_lower, self.robot.q_upper)
-            self.shaper.reset()
+            if not following:
+                self.shaper.reset()
             self.ik.reset_motion(np.asarray(rec.msg.velocity_rad_s))
         return True
 
@@ -287,6 +298,8 @@ class IkServer:
             "hand_lock": float(self.shaper.locked),
             "active_tasks": float(len(self.shaper.targets)),
         }
+        if step is not None:  # the barrier pairs in range, by name: "pair:<a>/<b>" -> [m]
+            values.update({f"pair:{a}/{b}": float(d) for a, b, d in step.active_pairs})
         values = {k: v for k, v in values.items() if np.isfinite(v)}
         status = (
             "waiting for joint state"
