@@ -16,56 +16,123 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Literal
+
+from astro_teleop.common.config import ConfigError, load_toml
+from astro_teleop.common.runtime import ServiceBase
+from astro_teleop.common.zenoh_session import DEFAULT_ROUTER_ENDPOINT, ZenohConfig
 
 log = logging.getLogger("astro_teleop.up")
 
 TRACKER_SOURCES = ("scripted", "virtual", "webxr", "replay")
+TrackerSourceName = Literal["scripted", "virtual", "webxr", "replay"]
+
+
+def _up_router() -> ZenohConfig:
+    return ZenohConfig(mode="router", connect=[], listen=[DEFAULT_ROUTER_ENDPOINT])
+
+
+@dataclass
+class ServiceConfigs:
+    """Config file handed to each service as ``--config`` ("" = that service's defaults)."""
+
+    gateway: str = ""
+    ik: str = ""
+    bridge: str = ""
+    preview: str = ""
+
+
+@dataclass
+class UpConfig(ServiceBase):
+    """``astro-teleop up``.
+
+    Attributes:
+        zenoh: the embedded router (mode is always ``router``); the services connect to its
+            first ``listen`` endpoint (an unspecified address ``0.0.0.0`` is reached on
+            ``127.0.0.1``). Listen on ``tcp/0.0.0.0:7447`` to let a remote gateway join.
+        source: what drives the robot: ``scripted`` demo motions, the preview's ``virtual``
+            trackers, a ``webxr`` headset, or a ``replay`` of ``replay_file``.
+        preview_host / preview_port: where the browser preview is served.
+        robot_config: robot config TOML for every service ("" = the built-in Astro).
+        configs: a config file per service.
+        duration_s: stop by itself after this long (0: run until Ctrl-C) [s].
+        stop_timeout_s: grace period before children are killed on stop [s].
+    """
+
+    zenoh: ZenohConfig = field(default_factory=_up_router)
+    source: TrackerSourceName = "scripted"
+    replay_file: str = ""
+    preview_host: str = "127.0.0.1"
+    preview_port: int = 8080
+    robot_config: str = ""
+    configs: ServiceConfigs = field(default_factory=ServiceConfigs)
+    duration_s: float = 0.0
+    stop_timeout_s: float = 1.5
+
+    def __post_init__(self) -> None:
+        if not self.zenoh.listen:
+            raise ConfigError("zenoh.listen", "the embedded router needs a listen endpoint")
+        if self.source == "replay" and not self.replay_file:
+            raise ConfigError("replay_file", "required with source = 'replay'")
+
+    @property
+    def endpoint(self) -> str:
+        """The endpoint the services connect to."""
+        return self.zenoh.listen[0].replace("/0.0.0.0:", "/127.0.0.1:").replace("/[::]:", "/[::1]:")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from astro_teleop.common.runtime import add_common_arguments
+
+    add_common_arguments(parser)
     parser.add_argument(
         "--port",
         type=int,
-        default=7447,
-        help="loopback TCP port of the embedded Zenoh router (default 7447)",
+        help="loopback TCP port of the embedded Zenoh router (default 7447); or give --listen",
     )
-    parser.add_argument(
-        "--preview-host",
-        default="127.0.0.1",
-        help="address the preview's web server binds (default 127.0.0.1)",
-    )
-    parser.add_argument(
-        "--preview-port", type=int, default=8080, help="port of the browser preview (default 8080)"
-    )
+    parser.add_argument("--preview-host", help="address the preview binds (default 127.0.0.1)")
+    parser.add_argument("--preview-port", type=int, help="port of the browser preview (8080)")
     parser.add_argument(
         "--source",
         choices=TRACKER_SOURCES,
-        default="scripted",
         help="what drives the robot: scripted demo motions (default), the "
         "preview's virtual trackers, a WebXR headset, or a recording",
     )
     parser.add_argument("--replay-file", help="recording for --source replay")
-    parser.add_argument("--robot-id", default="astro", help="robot id (default astro)")
     parser.add_argument("--robot-config", help="robot config TOML (default: built-in Astro)")
     parser.add_argument(
-        "--duration-s",
-        type=float,
-        default=0.0,
-        help="stop by itself after this long (0: run until Ctrl-C) [s]",
+        "--duration-s", type=float, help="stop by itself after this long (0: run until Ctrl-C) [s]"
     )
     parser.add_argument(
         "--stop-timeout-s",
         type=float,
-        default=1.5,
-        help="grace period before children are killed on stop [s]",
+        help="grace period before children are killed on stop [s] (1.5)",
     )
-    parser.add_argument(
-        "--log-level",
-        default="INFO",
-        choices=["DEBUG", "INFO", "WARNING", "ERROR"],
-        help="log level",
-    )
+
+
+def load_config(args: argparse.Namespace) -> UpConfig:
+    from astro_teleop.common.runtime import common_overrides
+
+    over = common_overrides(args)
+    zenoh = over.setdefault("zenoh", {})
+    zenoh["mode"] = "router"
+    if args.port:
+        zenoh["listen"] = [f"tcp/127.0.0.1:{args.port}"]
+    for key in (
+        "preview_host",
+        "preview_port",
+        "source",
+        "replay_file",
+        "robot_config",
+        "duration_s",
+        "stop_timeout_s",
+    ):
+        value = getattr(args, key, None)
+        if value is not None:
+            over[key] = value
+    return load_toml(UpConfig, args.config, over)
 
 
 def die_with_parent() -> None:
@@ -78,39 +145,44 @@ def die_with_parent() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(pr_set_pdeathsig, signal.SIGTERM)
 
 
-def child_commands(args: argparse.Namespace, endpoint: str) -> dict[str, list[str]]:
+def child_commands(cfg: UpConfig, log_level: str) -> dict[str, list[str]]:
     """The command line of each service (same flags as running them by hand)."""
     base = [sys.executable, "-m", "astro_teleop.services.cli"]
     common = [
         "--mode",
         "peer",
         "--connect",
-        endpoint,
+        cfg.endpoint,
         "--robot-id",
-        args.robot_id,
+        cfg.network.robot_id,
+        "--key-prefix",
+        cfg.network.prefix,
         "--log-level",
-        args.log_level,
+        log_level,
     ]
-    robot = ["--robot-config", args.robot_config] if args.robot_config else []
+    robot = ["--robot-config", cfg.robot_config] if cfg.robot_config else []
+
+    def service(name: str) -> list[str]:
+        own = getattr(cfg.configs, name)
+        return [*base, name, *(["--config", own] if own else []), *common]
+
     cmds = {
-        "bridge": [*base, "bridge", *common, *robot],
-        "ik": [*base, "ik", *common, *robot],
+        "bridge": [*service("bridge"), *robot],
+        "ik": [*service("ik"), *robot],
         "preview": [
-            *base,
-            "preview",
-            *common,
+            *service("preview"),
             *robot,
             "--host",
-            args.preview_host,
+            cfg.preview_host,
             "--port",
-            str(args.preview_port),
+            str(cfg.preview_port),
         ],
     }
-    if args.source == "virtual":
+    if cfg.source == "virtual":
         cmds["preview"].append("--virtual-trackers")
     else:
-        gateway = [*base, "gateway", *common, "--source", args.source]
-        if args.source == "scripted":
+        gateway = [*service("gateway"), "--source", cfg.source]
+        if cfg.source == "scripted":
             # The demo operator calibrates itself; keep that away from a real operator's file.
             gateway += [
                 "--calibration-file",
@@ -119,35 +191,32 @@ def child_commands(args: argparse.Namespace, endpoint: str) -> dict[str, list[st
                     / f"astro-teleop-demo-calibration-{os.getpid()}.json"
                 ),
             ]
-        if args.source == "replay":
-            if not args.replay_file:
-                raise SystemExit("--source replay needs --replay-file")
-            gateway += ["--replay-file", args.replay_file]
+        if cfg.source == "replay":
+            gateway += ["--replay-file", cfg.replay_file]
         cmds["gateway"] = gateway
     return cmds
 
 
 def run(args: argparse.Namespace) -> int:
     from astro_teleop.common.runtime import setup_logging, shutdown_event
-    from astro_teleop.common.zenoh_session import ZenohConfig, open_session
+    from astro_teleop.common.zenoh_session import open_session
 
     setup_logging(args.log_level)
-    endpoint = f"tcp/127.0.0.1:{args.port}"
-    router = ZenohConfig(mode="router", connect=[], listen=[endpoint])
+    cfg = load_config(args)
     procs: dict[str, subprocess.Popen[bytes]] = {}
-    with shutdown_event() as stop, open_session(router):
+    with shutdown_event() as stop, open_session(cfg.zenoh):
         try:
-            for name, cmd in child_commands(args, endpoint).items():
+            for name, cmd in child_commands(cfg, args.log_level).items():
                 log.info("starting %s: %s", name, " ".join(cmd))
                 procs[name] = subprocess.Popen(
                     cmd, start_new_session=True, preexec_fn=die_with_parent
                 )
             print(
-                f"astro-teleop up: preview at http://{args.preview_host}:{args.preview_port}"
-                f"  (Zenoh router {endpoint}; Ctrl-C to stop)",
+                f"astro-teleop up: preview at http://{cfg.preview_host}:{cfg.preview_port}"
+                f"  (Zenoh router {', '.join(cfg.zenoh.listen)}; Ctrl-C to stop)",
                 flush=True,
             )
-            deadline = time.monotonic() + args.duration_s if args.duration_s > 0 else None
+            deadline = time.monotonic() + cfg.duration_s if cfg.duration_s > 0 else None
             while not stop.is_set():
                 if deadline is not None and time.monotonic() >= deadline:
                     break
@@ -157,7 +226,7 @@ def run(args: argparse.Namespace) -> int:
                     return 1
                 stop.wait(0.2)
         finally:
-            stop_children(procs, args.stop_timeout_s)
+            stop_children(procs, cfg.stop_timeout_s)
     return 0
 
 

@@ -10,7 +10,7 @@ from stackutil import CLI
 
 from astro_teleop.services.cli import COMMANDS
 
-SERVICE_COMMANDS = ("gateway", "ik", "bridge", "preview", "router")
+SERVICE_COMMANDS = ("gateway", "ik", "bridge", "preview", "router", "up")
 
 
 @pytest.mark.parametrize("command", sorted(COMMANDS))
@@ -23,7 +23,7 @@ def test_every_subcommand_has_help(command: str) -> None:
             assert flag in out.stdout, f"{command} lacks {flag}"
 
 
-@pytest.mark.parametrize("command", ["ik", "router"])
+@pytest.mark.parametrize("command", ["ik", "router", "up"])
 def test_bad_config_names_the_key_and_choices(command: str, tmp_path: Path) -> None:
     bad = tmp_path / "bad.toml"
     bad.write_text('[zenoh]\nmode = "mesh"\n' if command == "ik" else "[zenoh]\nlisten = 3\n")
