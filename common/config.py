@@ -112,6 +112,16 @@ def _convert(value: Any, hint: Any, key: str) -> Any:
     raise ConfigError(key, f"unsupported config type {hint!r}")
 
 
+def require_positive(obj: Any, names: tuple[str, ...], allow_zero: bool = False) -> None:
+    """Raise :class:`ConfigError` naming the first of ``names`` on ``obj`` that is not > 0
+    (``>= 0`` with ``allow_zero``); NaN fails both. For dataclass ``__post_init__`` checks."""
+    for name in names:
+        value = getattr(obj, name)
+        ok = value >= 0.0 if allow_zero else value > 0.0
+        if not ok:
+            raise ConfigError(name, f"must be {'>=' if allow_zero else '>'} 0, got {value}")
+
+
 def from_mapping(cls: type[T], data: Mapping[str, Any], prefix: str = "") -> T:
     """Build dataclass ``cls`` from ``data``; unknown keys and bad values raise ConfigError."""
     hints = get_type_hints(cls)

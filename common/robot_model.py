@@ -33,7 +33,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
-from astro_teleop.common.config import ConfigError, load_toml
+from astro_teleop.common.config import ConfigError, load_toml, require_positive
 
 TaskType = Literal["pose", "orientation", "position_axis", "yaw", "posture", "relative_pose"]
 """Task types understood by the IK (``astro_teleop.services.ik_server.ik.tasks.TASK_TYPES``):
@@ -92,12 +92,8 @@ class TaskConfig:
     """Orientation / yaw errors are saturated to this norm [rad] before the gain."""
 
     def __post_init__(self) -> None:
-        for name in ("weight", "orientation_weight", "gain_per_s"):
-            if getattr(self, name) < 0.0:
-                raise ConfigError(name, f"must be >= 0, got {getattr(self, name)}")
-        for name in ("max_position_error_m", "max_orientation_error_rad"):
-            if getattr(self, name) <= 0.0:
-                raise ConfigError(name, f"must be > 0, got {getattr(self, name)}")
+        require_positive(self, ("weight", "orientation_weight", "gain_per_s"), allow_zero=True)
+        require_positive(self, ("max_position_error_m", "max_orientation_error_rad"))
         if self.type != "posture" and not self.frame:
             raise ConfigError("frame", f"required for task type {self.type!r}")
         if self.type == "relative_pose":
@@ -143,9 +139,7 @@ class BarrierConfig:
     """Relaxation threshold ``delta`` [m]: below it the log is replaced by a quadratic."""
 
     def __post_init__(self) -> None:
-        for name in ("weight", "horizon_s", "relaxation_m"):
-            if getattr(self, name) <= 0.0:
-                raise ConfigError(name, f"must be > 0, got {getattr(self, name)}")
+        require_positive(self, ("weight", "horizon_s", "relaxation_m"))
 
 
 @dataclass

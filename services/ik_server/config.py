@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+from astro_teleop.common.config import ConfigError, require_positive
 from astro_teleop.common.runtime import ServiceBase
 
 
@@ -38,10 +39,6 @@ class IkServerConfig(ServiceBase):
     clutch_groups: dict[str, list[str]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        from astro_teleop.common.config import ConfigError
-
         if not 1.0 <= self.rate_hz <= 2000.0:
             raise ConfigError("rate_hz", f"must be within 1..2000 Hz, got {self.rate_hz}")
-        for name in ("preview_rate_hz", "diagnostics_rate_hz", "grasp_rate_hz"):
-            if getattr(self, name) <= 0:
-                raise ConfigError(name, "must be > 0")
+        require_positive(self, ("preview_rate_hz", "diagnostics_rate_hz", "grasp_rate_hz"))

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Literal
 
-from astro_teleop.common.config import ConfigError
+from astro_teleop.common.config import ConfigError, require_positive
 from astro_teleop.common.runtime import ServiceBase
 
 TRACKER_NAMES = ("head", "left", "right", "waist")
@@ -83,9 +83,9 @@ class PreviewConfig(ServiceBase):
             raise ConfigError(
                 "render_rate_hz", f"must be within 1..60 Hz, got {self.render_rate_hz}"
             )
-        for name in ("virtual_rate_hz", "diagnostics_rate_hz", "status_rate_hz", "stale_after_ms"):
-            if getattr(self, name) <= 0:
-                raise ConfigError(name, f"must be > 0, got {getattr(self, name)}")
+        require_positive(
+            self, ("virtual_rate_hz", "diagnostics_rate_hz", "status_rate_hz", "stale_after_ms")
+        )
         if self.near_contact_m < 0:
             raise ConfigError("near_contact_m", f"must be >= 0, got {self.near_contact_m}")
         if not 0.0 <= self.ghost_opacity <= 1.0:

@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from astro_teleop.common.config import ConfigError
+from astro_teleop.common.config import ConfigError, require_positive
 from astro_teleop.common.messages import GraspIntent, GraspState, Side
 from astro_teleop.services.robot_bridge.drivers.base import (
     DriverCommand,
@@ -77,18 +77,20 @@ class SimAstroConfig:
     initial_position_rad: dict[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        positive = (
-            "servo_bandwidth_hz",
-            "motor_accel_limit_rad_s2",
-            "max_substep_ms",
-            "closure_rate_per_s",
+        require_positive(
+            self,
+            (
+                "servo_bandwidth_hz",
+                "motor_accel_limit_rad_s2",
+                "max_substep_ms",
+                "closure_rate_per_s",
+            ),
         )
-        for name in positive:
-            if not getattr(self, name) > 0:
-                raise ConfigError(name, f"must be > 0, got {getattr(self, name)}")
-        for name in ("command_latency_ms", "max_extrapolation_ms", "max_interpolation_ms"):
-            if not getattr(self, name) >= 0:
-                raise ConfigError(name, f"must be >= 0, got {getattr(self, name)}")
+        require_positive(
+            self,
+            ("command_latency_ms", "max_extrapolation_ms", "max_interpolation_ms"),
+            allow_zero=True,
+        )
         if not 0.0 <= self.grasp_open_threshold < 1.0:
             raise ConfigError("grasp_open_threshold", "must be in [0, 1)")
 

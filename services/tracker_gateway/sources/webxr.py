@@ -48,7 +48,7 @@ from websockets.datastructures import Headers
 from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
 
-from astro_teleop.common.config import ConfigError
+from astro_teleop.common.config import ConfigError, require_positive
 from astro_teleop.common.messages import now_ns
 from astro_teleop.common.runtime import RateMeter
 from astro_teleop.services.tracker_gateway.sources.base import (
@@ -147,9 +147,7 @@ class WebXRConfig:
             raise ConfigError("certfile", "give both certfile and keyfile, or neither (plain HTTP)")
         if not 0 < self.max_frame_bytes <= self.hard_max_frame_bytes:
             raise ConfigError("max_frame_bytes", "must be > 0 and <= hard_max_frame_bytes")
-        for name in ("hello_timeout_s", "status_rate_hz", "status_max_rate_hz"):
-            if getattr(self, name) <= 0:
-                raise ConfigError(name, "must be > 0")
+        require_positive(self, ("hello_timeout_s", "status_rate_hz", "status_max_rate_hz"))
         if self.torso_yaw_time_constant_s < 0:
             raise ConfigError("torso_yaw_time_constant_s", "must be >= 0 [s]")
 
