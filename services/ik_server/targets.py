@@ -92,6 +92,8 @@ class TargetShaper:
         self._lock: _Lock | None = None
         self.targets: dict[str, pin.SE3] = {}
         self.locked = False
+        self._converted_frame: TrackerFrame | None = None
+        self._converted_poses: dict[str, pin.SE3] = {}
 
     def reset(self) -> None:
         """Forget every anchor (the robot holds until tasks re-engage)."""
@@ -115,14 +117,7 @@ class TargetShaper:
         """
         op = frame.operator if frame is not None else OperatorState()
         live = frame is not None and fresh and op.enabled and op.calibrated
-        poses: dict[str, pin.SE3] = {}
-        if live:
-            for tp in frame.trackers:  # type: ignore[union-attr]
-                if tp.valid:
-                    try:
-                        poses[tp.name] = pose_to_se3(tp.pose)
-                    except ValueError:
-                        continue
+        poses = self._tracker_poses(frame) if live else {}
         engaged = set(op.engaged_sets) if live else set()
         targets: dict[str, pin.SE3] = {}
         for b in self.bindings:
@@ -138,6 +133,20 @@ class TargetShaper:
         self._apply_hand_lock(live and op.hand_lock, targets, poses, current)
         self.targets = targets
         return targets
+
+    def _tracker_poses(self, frame: TrackerFrame | None) -> dict[str, pin.SE3]:
+        """The frame's valid tracker poses as SE3, converted once per frame (the control loop
+        runs several steps on each tracker frame)."""
+        if frame is not self._converted_frame:
+            poses: dict[str, pin.SE3] = {}
+            for tp in frame.trackers if frame is not None else []:
+                if tp.valid:
+                    try:
+                        poses[tp.name] = pose_to_se3(tp.pose)
+                    except ValueError:
+                        continue
+            self._converted_frame, self._converted_poses = frame, poses
+        return self._converted_poses
 
     @staticmethod
     def _relative(anchor: _Anchor, tracker: pin.SE3) -> pin.SE3:

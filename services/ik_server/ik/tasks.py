@@ -76,7 +76,8 @@ class Task(ABC):
         """Write the error ``target - value`` into ``e`` (shape ``(dim,)``) and ``-de/dq``
         *before* selection into ``J`` (shape ``(dim, nv)``).
 
-        ``target`` is the 4x4 homogeneous world pose of the target (None for posture).
+        ``target`` is the 4x4 homogeneous world pose of the target (None for posture); callers
+        (:meth:`evaluate`, the solver) never pass None to a task that ``needs_target``.
         """
 
     def evaluate(
@@ -128,8 +129,6 @@ class PoseTask(Task):
         e: np.ndarray,
         J: np.ndarray,
     ) -> None:
-        if target is None:
-            raise ValueError(f"task {self.name!r} needs a target")
         M = pin.updateFramePlacement(self.model, data, self.frame_id).homogeneous
         E = target[:3, :3] @ M[:3, :3].T
         e[:3] = target[:3, 3] - M[:3, 3]
@@ -156,8 +155,6 @@ class OrientationTask(Task):
         e: np.ndarray,
         J: np.ndarray,
     ) -> None:
-        if target is None:
-            raise ValueError(f"task {self.name!r} needs a target")
         M = pin.updateFramePlacement(self.model, data, self.frame_id).homogeneous
         E = target[:3, :3] @ M[:3, :3].T
         e[:] = pin.log3(E)
@@ -186,8 +183,6 @@ class PositionAxisTask(Task):
         e: np.ndarray,
         J: np.ndarray,
     ) -> None:
-        if target is None:
-            raise ValueError(f"task {self.name!r} needs a target")
         p = pin.updateFramePlacement(self.model, data, self.frame_id).translation
         e[0] = self.axis_world @ (target[:3, 3] - p)
         J6 = pin.getFrameJacobian(self.model, data, self.frame_id, pin.LOCAL_WORLD_ALIGNED)
@@ -225,8 +220,6 @@ class YawTask(Task):
         e: np.ndarray,
         J: np.ndarray,
     ) -> None:
-        if target is None:
-            raise ValueError(f"task {self.name!r} needs a target")
         R = pin.updateFramePlacement(self.model, data, self.frame_id).rotation
         x = self.R_base_world @ R[:, 0]
         rho2 = x[0] * x[0] + x[1] * x[1]
@@ -314,8 +307,6 @@ class RelativePoseTask(Task):
         e: np.ndarray,
         J: np.ndarray,
     ) -> None:
-        if target is None:
-            raise ValueError(f"task {self.name!r} needs a target")
         Ma = pin.updateFramePlacement(self.model, data, self.frame_id).homogeneous
         Mb = pin.updateFramePlacement(self.model, data, self.frame_b_id).homogeneous
         Ra_T = Ma[:3, :3].T
