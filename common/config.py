@@ -122,8 +122,23 @@ def require_positive(obj: Any, names: tuple[str, ...], allow_zero: bool = False)
             raise ConfigError(name, f"must be {'>=' if allow_zero else '>'} 0, got {value}")
 
 
-def from_mapping(cls: type[T], data: Mapping[str, Any], prefix: str = "") -> T:
-    """Build dataclass ``cls`` from ``data``; unknown keys and bad values raise ConfigError."""
+def _field_default(field: dataclasses.Field[Any]) -> Any:
+    """The value a dataclass field gets when it is not given (``MISSING`` if required)."""
+    if field.default is not dataclasses.MISSING:
+        return field.default
+    if field.default_factory is not dataclasses.MISSING:
+        return field.default_factory()
+    return dataclasses.MISSING
+
+
+def from_mapping(cls: type[T], data: Mapping[str, Any], prefix: str = "", base: Any = None) -> T:
+    """Build dataclass ``cls`` from ``data``; unknown keys and bad values raise ConfigError.
+
+    A key not in ``data`` keeps its default: the field's value in ``base`` when given, else the
+    field's own default. A nested table given in part is merged onto the *field's* default
+    instance (not onto the nested class's defaults), so ``{"zenoh": {"mode": "router"}}`` keeps
+    every other key of the parent's ``zenoh`` default.
+    """
     hints = get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls) if f.init}  # type: ignore[arg-type]
     unknown = [k for k in data if k not in fields]
@@ -133,10 +148,16 @@ def from_mapping(cls: type[T], data: Mapping[str, Any], prefix: str = "") -> T:
     kwargs: dict[str, Any] = {}
     for name, field in fields.items():
         key = _join(prefix, name)
-        if name in data:
+        default = getattr(base, name) if base is not None else _field_default(field)
+        if name not in data:
+            if default is dataclasses.MISSING:
+                raise ConfigError(key, "required key is missing")
+            if base is not None:
+                kwargs[name] = default
+        elif dataclasses.is_dataclass(default) and isinstance(data[name], Mapping):
+            kwargs[name] = from_mapping(type(default), data[name], key, base=default)
+        else:
             kwargs[name] = _convert(data[name], hints[name], key)
-        elif field.default is dataclasses.MISSING and field.default_factory is dataclasses.MISSING:
-            raise ConfigError(key, "required key is missing")
     try:
         obj = cls(**kwargs)
     except ConfigError as exc:
@@ -185,9 +206,9 @@ def deep_merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, An
 
 
 def to_mapping(obj: Any) -> Any:
-    """Dataclass -> plain TOML-able data (Paths become strings)."""
+    """Dataclass -> plain TOML-able data (Paths become strings; derived fields left out)."""
     if dataclasses.is_dataclass(obj):
-        return {f.name: to_mapping(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+        return {f.name: to_mapping(getattr(obj, f.name)) for f in dataclasses.fields(obj) if f.init}
     if isinstance(obj, list | tuple):
         return [to_mapping(v) for v in obj]
     if isinstance(obj, dict):
