@@ -35,6 +35,8 @@ from astro_teleop.common.messages import (
 from astro_teleop.common.zenoh_session import ZenohConfig, add_zenoh_arguments, zenoh_overrides
 
 M = TypeVar("M")
+SECOND_PUBLISHER = "second_publisher_"
+"""Diagnostics counter prefix: runs seen publishing a single-publisher key alongside another."""
 log = logging.getLogger("astro_teleop")
 
 
@@ -64,6 +66,57 @@ class Received(Generic[M]):
     received_ns: int
 
 
+class PublisherTracker:
+    """Tells a second live publisher of a key from a restarted one, and counts it.
+
+    Some keys have exactly one legitimate publisher (``joint_state``: the bridge,
+    ``joint_command``: the IK server). Two runs that keep publishing side by side, i.e. a
+    message from a run that was already seen arrives after another run has published within
+    ``window_ns``, mean a second process publishes on the key (two stacks merged, a stray
+    client). A restarted publisher is not flagged: its old run never sends again. ``extra`` is
+    the number of runs found publishing concurrently with another one (a monotonic counter).
+    """
+
+    def __init__(self, key: str, window_ns: int = 1_000_000_000) -> None:
+        self.key = key
+        self.window_ns = window_ns
+        self._first_ns: dict[tuple[str, int], int] = {}  # run -> its first message [ns]
+        self._last_ns: dict[tuple[str, int], int] = {}  # run -> its latest message [ns]
+        self._flagged: set[tuple[str, int]] = set()
+        self.extra = 0  # runs seen publishing alongside another, beyond the first [count]
+
+    def seen(self, run: tuple[str, int], t_ns: int) -> None:
+        """Record a message from publisher run ``(source, run_id)`` at ``t_ns`` (under a lock)."""
+        self._first_ns.setdefault(run, t_ns)
+        self._last_ns[run] = t_ns
+        if len(self._last_ns) < 2:
+            return
+        for r in [r for r, t in self._last_ns.items() if t_ns - t > self.window_ns]:
+            del self._last_ns[r], self._first_ns[r]  # stopped publishing: restarted, or gone
+        # Two runs overlap when each has published after the other's first message; a
+        # restarted publisher's old run stopped before its new run began.
+        first = self._first_ns[run]
+        runs = {run} | {
+            r
+            for r, t in self._last_ns.items()
+            if r != run and t > first and t_ns > self._first_ns[r]
+        }
+        if len(runs) < 2 or runs <= self._flagged:
+            return
+        self._flagged |= runs
+        self.extra = len(self._flagged) - 1
+        log.warning(
+            "%s has %d publishers at once (%s); only one process should publish it",
+            self.key,
+            len(runs),
+            ", ".join(f"{src} run {rid}" for src, rid in sorted(runs)),
+        )
+
+    def active(self, t_ns: int) -> int:
+        """Runs that published within the window before ``t_ns``."""
+        return sum(t_ns - t <= self.window_ns for t in self._last_ns.values())
+
+
 class Inbox(Generic[M]):
     """Latest valid message of one type from one key; malformed payloads are dropped, counted.
 
@@ -73,6 +126,8 @@ class Inbox(Generic[M]):
     are counted as ``invalid_<type>``. Per publisher run (``header.source`` and
     ``header.run_id``), a ``seq`` not greater than the last accepted one is dropped as
     ``out_of_order``; a restarted publisher has a new ``run_id`` and is accepted from seq 0.
+    With ``exclusive`` (a key only one process may publish), ``publishers`` tells a second
+    concurrent publisher from a restart and :meth:`counters` reports it.
     """
 
     def __init__(
@@ -81,8 +136,11 @@ class Inbox(Generic[M]):
         drops: DropCounter,
         validate: Callable[[M], None] | None = None,
         on_message: Callable[[Received[M]], None] | None = None,
+        exclusive: bool = False,
     ) -> None:
         self.msg_type = msg_type
+        tag = getattr(msg_type, "TYPE", "message")
+        self.publishers = PublisherTracker(tag) if exclusive else None
         self.drops = drops
         self.validate = validate
         self.on_message = on_message
@@ -112,6 +170,8 @@ class Inbox(Generic[M]):
         header = msg.header  # type: ignore[attr-defined]
         with self._lock:
             run = (header.source, header.run_id)
+            if self.publishers is not None:
+                self.publishers.seen(run, t)
             last = self._last_seq.get(run)
             if last is not None and header.seq <= last:
                 self.drops.drop("out_of_order")
@@ -130,6 +190,13 @@ class Inbox(Generic[M]):
     def latest(self) -> Received[M] | None:
         with self._lock:
             return self._latest
+
+    def counters(self) -> dict[str, int]:
+        """Diagnostics counters of this inbox beyond its drops (``second_publisher_<type>``)."""
+        if self.publishers is None:
+            return {}
+        with self._lock:
+            return {f"{SECOND_PUBLISHER}{self.publishers.key}": self.publishers.extra}
 
     def wait(self, timeout_s: float) -> Received[M] | None:
         """Block until a message has arrived (or the timeout) and return the latest."""

@@ -261,6 +261,20 @@ def test_status_board_markdown() -> None:
     assert "**bridge mode:** following" in text and "enabled" in text
     stale = board.markdown(3_000_000_000, Received(js, 1_000_000_000), None, None, 500.0)
     assert "stale" in stale
+    assert "warning" not in text
+
+
+def test_status_board_warns_of_a_second_publisher() -> None:
+    board = StatusBoard()
+    diag = Diagnostics(
+        header=Header(source="bridge/0"),
+        service="bridge",
+        counters={"second_publisher_joint_command": 1, "second_publisher_grasp_command": 0},
+    )
+    board.on_diagnostics(Received(diag, 1_000_000_000))
+    text = board.markdown(1_100_000_000, None, None, None, 500.0)
+    warnings = [line for line in text.splitlines() if "warning" in line]
+    assert len(warnings) == 1 and "bridge sees 2 publishers of `joint_command`" in warnings[0]
 
 
 def test_example_toml_is_the_defaults() -> None:

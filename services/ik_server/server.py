@@ -105,7 +105,7 @@ class IkServer:
         names = list(robot.joint_names)
         self.trackers: Inbox[TrackerFrame] = Inbox(TrackerFrame, self.drops, self._check_frame)
         self.joint_state: Inbox[JointState] = Inbox(
-            JointState, self.drops, lambda m: _check_names(m.names, names)
+            JointState, self.drops, lambda m: _check_names(m.names, names), exclusive=True
         )
         self.latency = LatencyStats()
         self.counters = IkServerCounters()
@@ -292,6 +292,7 @@ class IkServer:
             "dropped_total": self.drops.total,
         }
         counters.update({f"dropped_{k}": v for k, v in self.drops.counts.items()})
+        counters.update(self.joint_state.counters())
         values = {
             "active_pairs": float(len(step.active_pairs)) if step else 0.0,
             "min_distance_m": float(step.min_distance_m) if step else float("nan"),

@@ -74,12 +74,14 @@ class MrPreview:
             self.drops,
             validate=self.builder.validate_joint_state,
             on_message=self._age("bridge->preview"),
+            exclusive=True,
         )
         self.ik_preview: Inbox[IkPreview] = Inbox(
             IkPreview,
             self.drops,
             validate=self.builder.validate_ik_preview,
             on_message=self._age("ik->preview"),
+            exclusive=True,
         )
         self.trackers: Inbox[TrackerFrame] = Inbox(
             TrackerFrame, self.drops, validate=self.builder.validate_trackers
@@ -203,6 +205,7 @@ class MrPreview:
 
     def _diagnostics(self, rate_hz: float) -> Diagnostics:
         counters = {f"dropped_{k}": v for k, v in self.drops.counts.copy().items()}
+        counters |= self.joint_state.counters() | self.ik_preview.counters()
         counters["virtual_frames"] = self.virtual_frames
         clients = len(self.server.get_clients()) if self.server is not None else 0
         return Diagnostics(

@@ -9,7 +9,7 @@ import zenoh
 
 from astro_teleop.common.keys import SERVICES
 from astro_teleop.common.messages import Diagnostics, IkPreview, JointState, OperatorState
-from astro_teleop.common.runtime import Received
+from astro_teleop.common.runtime import SECOND_PUBLISHER, Received
 
 
 class StatusBoard:
@@ -59,6 +59,7 @@ class StatusBoard:
                 lat.append(f"| {name}: {s.stage} | {s.p50_ms:.2f} | {s.p99_ms:.2f} |")
         if len(lat) > 3:
             lines += lat
+        lines += self._warnings(diags)
         lines.append("")
         lines.append(f"**bridge mode:** {self._mode(now_ns, joint_state, stale_after_ms)}  ")
         ik_d = diags.get("ik")
@@ -71,6 +72,20 @@ class StatusBoard:
             operator = ik_preview.msg.operator
         lines += self._operator(operator)
         return "\n".join(lines)
+
+    @staticmethod
+    def _warnings(diags: dict[str, Received[Diagnostics]]) -> list[str]:
+        """A line per key that a service saw published by more than one process at once."""
+        out = []
+        for name in sorted(diags):
+            for counter, n in sorted(diags[name].msg.counters.items()):
+                if counter.startswith(SECOND_PUBLISHER) and n > 0:
+                    key = counter.removeprefix(SECOND_PUBLISHER)
+                    out.append(
+                        f"**warning:** {name} sees {n + 1} publishers of `{key}`: another "
+                        "process publishes on this robot's keys (two stacks merged?)  "
+                    )
+        return ["", *out] if out else []
 
     @staticmethod
     def _mode(now_ns: int, js: Received[JointState] | None, stale_after_ms: float) -> str:

@@ -88,10 +88,10 @@ class RobotBridge:
         self.command_drops = RejectionCounter()
         self.grasp_drops = RejectionCounter()
         self.commands: Inbox[JointCommand] = Inbox(
-            JointCommand, self.command_drops, validate=self.validator.joint_command
+            JointCommand, self.command_drops, validate=self.validator.joint_command, exclusive=True
         )
         self.grasp_commands: Inbox[GraspCommand] = Inbox(
-            GraspCommand, self.grasp_drops, validate=self.validator.grasp_command
+            GraspCommand, self.grasp_drops, validate=self.validator.grasp_command, exclusive=True
         )
         self.watchdog = Watchdog(config.watchdog_timeout_ms)
         period_s = 1.0 / config.rate_hz
@@ -340,6 +340,7 @@ class RobotBridge:
             out[f"{prefix}_dropped_malformed"] = counts.get(f"malformed_{tag}", 0)
             for reason in ("invalid", "stale", "out_of_order"):
                 out[f"{prefix}_{reason}"] = counts.get(reason, 0)
+        out |= self.commands.counters() | self.grasp_commands.counters()
         out["commands_received"] = self.commands.count
         out["grasp_commands_received"] = self.grasp_commands.count
         return out
