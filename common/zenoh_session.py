@@ -16,6 +16,8 @@ from typing import Literal
 
 import zenoh
 
+from astro_teleop.common.startup import StartupError
+
 ZenohMode = Literal["peer", "client", "router"]
 
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
@@ -69,8 +71,28 @@ def build_zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
 
 
 def open_session(cfg: ZenohConfig) -> zenoh.Session:
-    """Open a Zenoh session; use it as ``with open_session(cfg) as session:``."""
-    return zenoh.open(build_zenoh_config(cfg))
+    """Open a Zenoh session; use it as ``with open_session(cfg) as session:``.
+
+    Raises :class:`StartupError` (one line) when it cannot: a listen endpoint another process
+    holds (a second stack on the same port must fail, never join the first one), or a client
+    that no router accepts.
+    """
+    conf = build_zenoh_config(cfg)
+    try:
+        return zenoh.open(conf)
+    except zenoh.ZError as exc:
+        text = str(exc)
+        if "Address already in use" in text:
+            raise StartupError(
+                f"Zenoh listen endpoint {', '.join(cfg.listen)} is already in use: another "
+                "astro-teleop stack or Zenoh router runs there; stop it or choose another "
+                "port (--port, --listen)"
+            ) from None
+        raise StartupError(
+            f"cannot open the Zenoh session (mode {cfg.mode}, connect "
+            f"{', '.join(cfg.connect) or '-'}, listen {', '.join(cfg.listen) or '-'}): "
+            f"{text.split(' at /')[0]}"
+        ) from None
 
 
 def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:

@@ -21,6 +21,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "preview": ("astro_teleop.services.mr_preview.main", "mixed-reality preview (viser, browser)"),
     "up": ("astro_teleop.services.launcher", "all four services in simulation on this machine"),
     "router": ("astro_teleop.services.router", "a Zenoh router in-process (no zenohd needed)"),
+    "health": ("astro_teleop.services.health", "is a service (or the router) healthy? exit 0/1"),
     "certs": (
         "astro_teleop.services.tracker_gateway.certs",
         "make a local CA and a server certificate for the WebXR page (HTTPS)",
@@ -44,6 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     from astro_teleop.common.config import ConfigError
+    from astro_teleop.common.startup import StartupError
 
     args = build_parser().parse_args(argv)
     try:
@@ -51,6 +53,9 @@ def main(argv: list[str] | None = None) -> int:
     except ConfigError as exc:
         print(f"astro-teleop {args.command}: configuration error: {exc}", file=sys.stderr)
         return 2
+    except StartupError as exc:
+        print(f"astro-teleop {args.command}: cannot start: {exc}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -9,16 +9,21 @@ the four services as child processes connected to it, prints the preview URL, an
 from __future__ import annotations
 
 import argparse
+import contextlib
 import logging
 import os
+import queue
 import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
+
+import zenoh
 
 from astro_teleop.common.config import ConfigError, load_toml
 from astro_teleop.common.runtime import ServiceBase
@@ -59,6 +64,7 @@ class UpConfig(ServiceBase):
         configs: a config file per service.
         duration_s: stop by itself after this long (0: run until Ctrl-C) [s].
         stop_timeout_s: grace period before children are killed on stop [s].
+        startup_timeout_s: warn when a service is not up after this long [s].
     """
 
     zenoh: ZenohConfig = field(default_factory=_up_router)
@@ -70,6 +76,7 @@ class UpConfig(ServiceBase):
     configs: ServiceConfigs = field(default_factory=ServiceConfigs)
     duration_s: float = 0.0
     stop_timeout_s: float = 1.5
+    startup_timeout_s: float = 60.0
 
     def __post_init__(self) -> None:
         if not self.zenoh.listen:
@@ -87,6 +94,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     from astro_teleop.common.runtime import add_common_arguments
 
     add_common_arguments(parser)
+    # Quiet by default: a line per service and the URL; the services log warnings and errors.
+    parser.set_defaults(log_level="WARNING")
     parser.add_argument(
         "--port",
         type=int,
@@ -198,44 +207,103 @@ def child_commands(cfg: UpConfig, log_level: str) -> dict[str, list[str]]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from astro_teleop.common.keys import SERVICES
     from astro_teleop.common.runtime import setup_logging, shutdown_event
+    from astro_teleop.common.startup import require_free_tcp_port
     from astro_teleop.common.zenoh_session import open_session
 
     setup_logging(args.log_level)
     cfg = load_config(args)
+    # Fail in one line, before anything starts, rather than join someone else's network or
+    # serve the preview on another port: the router's bind below fails the same way.
+    require_free_tcp_port(cfg.preview_host, cfg.preview_port, "preview")
+    cmds = child_commands(cfg, args.log_level)
     procs: dict[str, subprocess.Popen[bytes]] = {}
-    with shutdown_event() as stop, open_session(cfg.zenoh):
+    came_up: queue.SimpleQueue[str] = queue.SimpleQueue()
+    with shutdown_event() as stop, open_session(cfg.zenoh) as router:
+        keys = cfg.network.keys()
+
+        def on_alive(sample: zenoh.Sample) -> None:
+            if sample.kind == zenoh.SampleKind.PUT:
+                came_up.put(str(sample.key_expr).rsplit("/", 1)[-1])
+
+        watch = router.liveliness().declare_subscriber(keys.all_alive, on_alive, history=True)
         try:
-            for name, cmd in child_commands(cfg, args.log_level).items():
+            for name, cmd in cmds.items():
                 log.info("starting %s: %s", name, " ".join(cmd))
+                # Services speak through their diagnostics and the log (stderr, warnings and
+                # errors by default); their own banners on stdout would bury the URL.
                 procs[name] = subprocess.Popen(
-                    cmd, start_new_session=True, preexec_fn=die_with_parent
+                    cmd,
+                    stdout=subprocess.DEVNULL,
+                    start_new_session=True,
+                    preexec_fn=die_with_parent,
                 )
-            print(
-                f"astro-teleop up: preview at http://{cfg.preview_host}:{cfg.preview_port}"
-                f"  (Zenoh router {', '.join(cfg.zenoh.listen)}; Ctrl-C to stop)",
-                flush=True,
-            )
-            deadline = time.monotonic() + cfg.duration_s if cfg.duration_s > 0 else None
-            while not stop.is_set():
-                if deadline is not None and time.monotonic() >= deadline:
-                    break
-                dead = {n: p.returncode for n, p in procs.items() if p.poll() is not None}
-                if dead:
-                    log.error("service exited: %s; stopping the stack", dead)
-                    return 1
-                stop.wait(0.2)
+            return _supervise(cfg, procs, came_up, stop, [s for s in SERVICES if s in cmds])
         finally:
+            watch.undeclare()
             stop_children(procs, cfg.stop_timeout_s)
+
+
+def _supervise(
+    cfg: UpConfig,
+    procs: dict[str, subprocess.Popen[bytes]],
+    came_up: queue.SimpleQueue[str],
+    stop: threading.Event,
+    services: list[str],
+) -> int:
+    """Print a line per service as it comes up, then the preview URL; run until stopped.
+
+    Returns 1 when a service exits on its own (the rest are stopped), 0 otherwise.
+    """
+    waiting = list(services)
+    t0 = time.monotonic()
+    deadline = t0 + cfg.duration_s if cfg.duration_s > 0 else None
+    late_warned = False
+    while not stop.is_set():
+        now = time.monotonic()
+        if deadline is not None and now >= deadline:
+            break
+        dead = {n: p.returncode for n, p in procs.items() if p.poll() is not None}
+        if dead:
+            log.error("service exited: %s; stopping the stack", dead)
+            return 1
+        try:
+            name = came_up.get(timeout=0.2)
+        except queue.Empty:
+            if waiting and not late_warned and now - t0 > cfg.startup_timeout_s:
+                log.warning("still waiting for %s after %.0f s", ", ".join(waiting), now - t0)
+                late_warned = True
+            continue
+        if name in waiting:
+            waiting.remove(name)
+            print(f"astro-teleop up: {name} up", flush=True)
+            if not waiting:
+                print(
+                    f"astro-teleop up: preview at http://{cfg.preview_host}:{cfg.preview_port}"
+                    f"  (Zenoh router {', '.join(cfg.zenoh.listen)}; Ctrl-C stops the stack)",
+                    flush=True,
+                )
     return 0
 
 
-def stop_children(procs: dict[str, subprocess.Popen[bytes]], timeout_s: float) -> None:
-    """SIGINT every child, wait up to ``timeout_s``, then SIGKILL the rest."""
-    for p in procs.values():
+def stop_children(
+    procs: dict[str, subprocess.Popen[bytes]],
+    timeout_s: float,
+    first: tuple[str, ...] = ("bridge",),
+) -> None:
+    """SIGINT every child, the ``first`` ones first (the robot brakes to rest and says it
+    disconnected while its command stream still runs), then the rest; SIGKILL whatever still
+    runs ``timeout_s`` after the start."""
+    deadline = time.monotonic() + timeout_s
+    order = [n for n in first if n in procs] + [n for n in procs if n not in first]
+    for name in order:
+        p = procs[name]
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGINT)
-    deadline = time.monotonic() + timeout_s
+        if name in first:
+            with contextlib.suppress(subprocess.TimeoutExpired):  # killed below with the rest
+                p.wait(max(0.0, deadline - time.monotonic()) / 2)
     for name, p in procs.items():
         try:
             p.wait(max(0.0, deadline - time.monotonic()))

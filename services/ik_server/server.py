@@ -198,9 +198,20 @@ class IkServer:
     def _sync_with_robot(self, t_ns: int) -> bool:
         """Start from, or resynchronise on, the measured state; False while there is none."""
         rec = self.joint_state.latest()
-        if rec is None or (t_ns - rec.received_ns) > self.config.joint_state_timeout_ms * 1e6:
+        # A bridge that stops says so in its last states (mode "disconnected"): nothing to
+        # command. Silence for longer than the timeout is a loss.
+        gone = rec is not None and rec.msg.mode == "disconnected"
+        if (
+            rec is None
+            or gone
+            or (t_ns - rec.received_ns) > self.config.joint_state_timeout_ms * 1e6
+        ):
             if self.q_cmd is not None:
-                log.warning("joint state lost: stopping commands until it returns")
+                log.log(
+                    logging.INFO if gone else logging.WARNING,
+                    "joint state %s: stopping commands until it returns",
+                    "ended (robot bridge disconnected)" if gone else "lost",
+                )
                 self.q_cmd = None
                 self.shaper.reset()
             return False

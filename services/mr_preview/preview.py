@@ -25,6 +25,7 @@ from astro_teleop.common.messages import (
     now_ns,
 )
 from astro_teleop.common.runtime import Inbox, LatencyStats, Publisher, RateLoop, Received
+from astro_teleop.common.startup import StartupError, require_free_tcp_port
 from astro_teleop.common.zenoh_session import open_session
 from astro_teleop.services.mr_preview.config import PreviewConfig
 from astro_teleop.services.mr_preview.robot import PreviewRobot, load_preview_robot
@@ -118,6 +119,9 @@ class MrPreview:
     def run(self, stop: threading.Event) -> None:
         keys = self.keys
         halt = threading.Event()
+        # viser would silently serve on the next free port: the operator would then look at
+        # whatever else answers on this one.
+        require_free_tcp_port(self.cfg.host, self.cfg.port, "preview")
         with open_session(self.cfg.zenoh) as session:
             subs = [
                 session.declare_subscriber(keys.joint_state, self.joint_state.on_sample),
@@ -135,6 +139,9 @@ class MrPreview:
             # websockets library logs each as an error with a traceback.
             logging.getLogger("websockets.server").setLevel(logging.CRITICAL)
             server = viser.ViserServer(host=self.cfg.host, port=self.cfg.port, verbose=False)
+            if server.get_port() != self.cfg.port:  # taken since the check: viser moved on
+                server.stop()
+                raise StartupError(f"preview port {self.cfg.port} was taken while starting")
             publisher = threading.Thread(
                 target=self._virtual_loop, args=(halt, tracker_pub), name="preview-virtual"
             )

@@ -236,7 +236,8 @@ class RobotBridge:
         following = following and not brake
         if self.watchdog.trips != trips:
             self.counters["watchdog_trips"] = self.watchdog.trips
-            log.warning(
+            log.log(  # expected while the stack shuts down: the IK may be gone first
+                logging.INFO if brake else logging.WARNING,
                 "watchdog: no valid joint command for %.0f ms, braking to a hold",
                 self.config.watchdog_timeout_ms,
             )
@@ -254,7 +255,8 @@ class RobotBridge:
         t_apply = now_ns()
         if self.mode != "following" and following:
             log.info("following joint commands from %s", rec.msg.header.source if rec else "?")
-        self.mode = "following" if following else "holding"
+        # Braking for shutdown: no longer taking commands, about to go ("disconnected").
+        self.mode = "disconnected" if brake else "following" if following else "holding"
         self._fault = ""
         if following and rec is not None and rec is not self._applied:
             self._record_applied(rec, t_apply)
