@@ -11,13 +11,12 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_wheel_installs_only_astro_teleop_with_all_subpackages_and_data(tmp_path: Path) -> None:
-    subprocess.run(
+    build = subprocess.run(
         [
             sys.executable,
             "-m",
             "pip",
             "wheel",
-            "-q",
             "--no-deps",
             "--no-build-isolation",
             "-w",
@@ -26,8 +25,16 @@ def test_wheel_installs_only_astro_teleop_with_all_subpackages_and_data(tmp_path
         ],
         check=True,
         capture_output=True,
+        text=True,
         timeout=240,
     )
+    # A quiet install: the project's own packaging raises no setuptools warning.
+    noisy = [
+        line
+        for line in (build.stdout + build.stderr).splitlines()
+        if "Warning" in line or "!!" in line
+    ]
+    assert not noisy, "\n".join(noisy)
     (wheel,) = tmp_path.glob("astro_teleop-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
     top = {n.split("/")[0] for n in names if not n.split("/")[0].endswith(".dist-info")}
