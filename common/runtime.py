@@ -13,7 +13,6 @@ import argparse
 import logging
 import signal
 import threading
-import time
 from collections import deque
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -23,6 +22,7 @@ from typing import Any, Generic, TypeVar
 import numpy as np
 import zenoh
 
+from astro_teleop.common.clock import WALL_CLOCK, Clock
 from astro_teleop.common.keys import Keys
 from astro_teleop.common.messages import (
     DropCounter,
@@ -210,20 +210,21 @@ class RateLoop:
     ``tick()`` returns the number of periods missed since the previous tick (0 on time).
     """
 
-    def __init__(self, rate_hz: float, stop: threading.Event) -> None:
+    def __init__(self, rate_hz: float, stop: threading.Event, clock: Clock = WALL_CLOCK) -> None:
         if rate_hz <= 0:
             raise ValueError(f"rate_hz must be > 0, got {rate_hz}")
         self.period_s = 1.0 / rate_hz
         self.stop = stop
-        self._next = time.perf_counter() + self.period_s
-        self.rate = RateMeter()
+        self.clock = clock
+        self._next = clock.now_s() + self.period_s
+        self.rate = RateMeter(clock=clock)
 
     def tick(self) -> int:
-        now = time.perf_counter()
+        now = self.clock.now_s()
         missed = 0
         delay = self._next - now
         if delay > 0:
-            self.stop.wait(delay)
+            self.clock.wait(self.stop, delay)
         else:
             missed = int(-delay / self.period_s)
         self._next += (missed + 1) * self.period_s
@@ -234,11 +235,12 @@ class RateLoop:
 class RateMeter:
     """Achieved rate over a sliding window of ticks [Hz]."""
 
-    def __init__(self, window: int = 200) -> None:
+    def __init__(self, window: int = 200, clock: Clock = WALL_CLOCK) -> None:
         self._t: deque[float] = deque(maxlen=window)
+        self._clock = clock
 
     def tick(self) -> None:
-        self._t.append(time.perf_counter())
+        self._t.append(self._clock.now_s())
 
     @property
     def hz(self) -> float:

@@ -9,6 +9,7 @@ import msgpack
 import numpy as np
 import pytest
 
+from astro_teleop.common.clock import SteppedClock
 from astro_teleop.common.config import ConfigError
 from astro_teleop.common.messages import Pose
 from astro_teleop.services.tracker_gateway.recording import (
@@ -78,20 +79,25 @@ def test_scripted_motion_is_smooth_and_within_human_ranges():
 
 
 def test_scripted_source_timing_and_overrides():
-    src = ScriptedSource(ScriptedSourceConfig(rate_hz=90.0))
+    clock = SteppedClock()
+    src = ScriptedSource(ScriptedSourceConfig(rate_hz=90.0), clock=clock)
     with src:
-        first = [src.read(0.5) for _ in range(3)]
+        first = [src.read(0.5) for _ in range(3)]  # sample 0 at once, then one per period
         pose = Pose([1.0, 2.0, 3.0], [0.0, 0.0, 0.0, 1.0])
         src.override(
             poses={"left": pose, "waist": None}, buttons={"right": {"enable": False, "x": True}}
         )
-        t0 = time.perf_counter()
+        t0 = clock.now_s()
         samples = [src.read(0.5) for _ in range(45)]
-        elapsed = time.perf_counter() - t0
+        elapsed = clock.now_s() - t0
+        clock.advance(1.0)  # the reader stalls for 90 periods: no burst of stale samples
+        late = [src.read(0.5) for _ in range(3)]
         src.clear_overrides()
         after = src.read(0.5)
     assert [s.seq for s in first] == [0, 1, 2]
-    assert 0.4 < elapsed < 0.7  # 45 samples at 90 Hz
+    assert elapsed == pytest.approx(45 / 90.0)  # 45 samples at 90 Hz
+    assert late[0].seq - samples[-1].seq > 80 and src.skipped > 0
+    assert [s.seq for s in late[1:]] == [late[0].seq + 1, late[0].seq + 2]
     assert all(s.poses["left"] == pose and "waist" not in s.poses for s in samples)
     assert all(s.controllers["right"].buttons["x"] for s in samples)
     assert "waist" in after.poses and after.poses["left"] != pose
@@ -122,19 +128,21 @@ def test_record_then_replay_gives_the_same_samples_and_timing(tmp_path):
     assert header["format"] == "astro-teleop-trackers" and header["source"] == "scripted"
     assert list(it) == recorded
 
-    replay = ReplaySource(ReplaySourceConfig(path=str(path), restamp=False))
+    # Every wait wakes 2 ms late, as on a loaded machine.
+    clock = SteppedClock(overshoot_s=0.002)
+    replay = ReplaySource(ReplaySourceConfig(path=str(path), restamp=False), clock=clock)
     with replay:
         t_emit, got = [], []
         for _ in range(60):
             got.append(replay.read(0.5))
-            t_emit.append(time.perf_counter())
+            t_emit.append(clock.now_s())
         assert replay.read(0.05) is None and replay.status()["finished"]
     assert got == recorded
-    # replay follows the recorded schedule (absolute offsets from the first sample; sleep
-    # overshoot on a loaded machine does not accumulate)
+    # replay follows the recorded schedule (absolute offsets from the first sample): the
+    # overshoot of each wait does not accumulate
     rec_off = (np.array([s.sensed_ns for s in recorded]) - recorded[0].sensed_ns) * 1e-9
-    err = np.abs((np.array(t_emit) - t_emit[0]) - rec_off)
-    assert np.median(err) < 0.003 and err.max() < 0.03
+    err = (np.array(t_emit) - t_emit[0]) - rec_off
+    assert np.all(err >= -1e-9) and err.max() <= 0.002 + 1e-9
 
 
 def test_replay_loops_and_scales_the_rate(tmp_path):
@@ -143,14 +151,15 @@ def test_replay_loops_and_scales_the_rate(tmp_path):
     with TrackerRecorder(path) as rec:
         for k in range(10):
             rec.write(motion.sample_at(k / 50, seq=k, sensed_ns=1_000_000_000 + k * 20_000_000))
-    src = ReplaySource(ReplaySourceConfig(path=str(path), loop=True, rate_scale=2.0))
+    clock = SteppedClock()
+    src = ReplaySource(ReplaySourceConfig(path=str(path), loop=True, rate_scale=2.0), clock=clock)
     with src:
-        t0 = time.perf_counter()
+        t0 = clock.now_s()
         got = [src.read(0.5) for _ in range(25)]
-        elapsed = time.perf_counter() - t0
+        elapsed = clock.now_s() - t0
     assert [s.seq for s in got] == [k % 10 for k in range(25)]
     assert src.loops == 2
-    assert 0.2 < elapsed < 0.4  # 24 periods of 20 ms at 2x = 0.24 s
+    assert elapsed == pytest.approx(0.24)  # 24 periods of 20 ms at 2x
     stamps = [s.sensed_ns for s in got]
     assert stamps == sorted(stamps)  # restamped at emission
 

@@ -10,6 +10,7 @@ from pathlib import Path
 import pytest
 from netutil import loopback_router, peer_config
 
+from astro_teleop.common.clock import SteppedClock
 from astro_teleop.common.keys import Keys
 from astro_teleop.common.messages import DropCounter, JointState, SequenceCounter, encode
 from astro_teleop.common.runtime import Inbox, Publisher, RateLoop
@@ -99,13 +100,24 @@ def test_peer_opens_before_its_router_and_connects_when_it_appears() -> None:
 
 
 def test_rate_loop_keeps_rate_without_burst() -> None:
+    clock = SteppedClock(overshoot_s=0.001)  # every wake-up 1 ms late
     stop = threading.Event()
-    loop = RateLoop(200.0, stop)
+    loop = RateLoop(200.0, stop, clock)
+    t0 = clock.now_s()
+    assert [loop.tick() for _ in range(100)] == [0] * 100
+    assert clock.now_s() - t0 == pytest.approx(0.5 + 0.001), "late wake-ups do not accumulate"
+    assert loop.rate.hz == pytest.approx(200.0, rel=0.01)
+    clock.advance(0.0565)  # an overrun past 10 deadlines: skipped, not caught up in a burst
+    assert loop.tick() == 10
+    before = clock.waits
+    loop.tick()
+    assert clock.waits == before + 1, "the next tick waits again for its deadline"
+    # The wall clock, loosely: 20 ticks at 200 Hz take at least 19 periods.
+    wall = RateLoop(200.0, threading.Event())
     t0 = time.perf_counter()
-    for _ in range(100):
-        loop.tick()
-    elapsed = time.perf_counter() - t0
-    assert 0.45 < elapsed < 0.8, elapsed
+    for _ in range(20):
+        wall.tick()
+    assert time.perf_counter() - t0 >= 0.095
     stop.set()
     t0 = time.perf_counter()
     loop.tick()

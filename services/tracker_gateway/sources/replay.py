@@ -9,10 +9,10 @@ recorded stamps are kept.
 from __future__ import annotations
 
 import threading
-import time
 from dataclasses import dataclass
 from typing import Any
 
+from astro_teleop.common.clock import WALL_CLOCK, Clock
 from astro_teleop.common.config import ConfigError
 from astro_teleop.common.messages import now_ns
 from astro_teleop.services.tracker_gateway.recording import RecordingError, read_recording
@@ -45,7 +45,8 @@ class ReplaySourceConfig:
 class ReplaySource(TrackerSource):
     """Emits the samples of a recording at their recorded timing."""
 
-    def __init__(self, config: ReplaySourceConfig) -> None:
+    def __init__(self, config: ReplaySourceConfig, clock: Clock = WALL_CLOCK) -> None:
+        self._clock = clock
         self.config = config
         self.samples: list[RawTrackerSample] = []
         self.header: dict[str, Any] = {}
@@ -75,7 +76,7 @@ class ReplaySource(TrackerSource):
         mean_period = self._offsets_s[-1] / (n - 1) if n > 1 else 0.0
         self._duration_s = self._offsets_s[-1] + mean_period
         self._closed.clear()
-        self._t0 = time.perf_counter()
+        self._t0 = self._clock.now_s()
         self._index = 0
         self._loop_offset_s = 0.0
 
@@ -86,7 +87,7 @@ class ReplaySource(TrackerSource):
         if self._index >= len(self.samples):
             if not self.config.loop or self._duration_s <= 0.0:
                 self.finished = True
-                self._closed.wait(timeout_s)
+                self._clock.wait(self._closed, timeout_s)
                 return None
             self._index = 0
             self._loop_offset_s += self._duration_s
@@ -94,11 +95,11 @@ class ReplaySource(TrackerSource):
         due = (
             self._t0 + (self._loop_offset_s + self._offsets_s[self._index]) / self.config.rate_scale
         )
-        delay = due - time.perf_counter()
+        delay = due - self._clock.now_s()
         if delay > timeout_s:
-            self._closed.wait(timeout_s)
+            self._clock.wait(self._closed, timeout_s)
             return None
-        if delay > 0.0 and self._closed.wait(delay):
+        if delay > 0.0 and self._clock.wait(self._closed, delay):
             return None
         if self._closed.is_set():
             return None

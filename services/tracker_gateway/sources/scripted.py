@@ -35,12 +35,12 @@ from __future__ import annotations
 
 import math
 import threading
-import time
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
 
+from astro_teleop.common.clock import WALL_CLOCK, Clock
 from astro_teleop.common.config import ConfigError
 from astro_teleop.common.messages import ControllerInput, Pose, TrackerName, now_ns
 from astro_teleop.services.tracker_gateway.sources.base import (
@@ -225,7 +225,8 @@ class ScriptedSource(TrackerSource):
     than burst. Sample ``k`` is always the motion at ``k / rate_hz`` after open.
     """
 
-    def __init__(self, config: ScriptedSourceConfig) -> None:
+    def __init__(self, config: ScriptedSourceConfig, clock: Clock = WALL_CLOCK) -> None:
+        self._clock = clock
         self.config = config
         self.motion = ScriptedMotion(config)
         self._closed = threading.Event()
@@ -239,7 +240,7 @@ class ScriptedSource(TrackerSource):
 
     def open(self) -> None:
         self._closed.clear()
-        self._t0 = time.perf_counter()
+        self._t0 = self._clock.now_s()
         self._next_seq = 0
 
     def close(self) -> None:
@@ -275,17 +276,17 @@ class ScriptedSource(TrackerSource):
         if self._t0 is None:
             raise RuntimeError("ScriptedSource.read() before open()")
         period = 1.0 / self.config.rate_hz
-        now = time.perf_counter()
+        now = self._clock.now_s()
         due = self._t0 + self._next_seq * period
         if due > now:
             if due - now > timeout_s:
-                self._closed.wait(timeout_s)
+                self._clock.wait(self._closed, timeout_s)
                 return None
-            if self._closed.wait(due - now):
+            if self._clock.wait(self._closed, due - now):
                 return None
         elif self._closed.is_set():
             return None
-        current = int((time.perf_counter() - self._t0) / period)
+        current = int((self._clock.now_s() - self._t0) / period)
         if current - self._next_seq > MAX_CATCH_UP:
             self.skipped += current - self._next_seq
             self._next_seq = current
