@@ -4,6 +4,12 @@ The gateway runs in this process with a scripted source whose poses and buttons 
 (the scripted layout names buttons after their actions); the IK server and the robot bridge
 (simulated Astro) run as their own processes, exactly as ``astro-teleop up`` starts them. The
 test watches the joint commands the IK server sends and checks them with forward kinematics.
+
+Nothing here waits a fixed time: every step waits for the stack to act on it (the gateway has
+published the change, the IK has computed commands from that frame, the hand has followed),
+so a busy machine only makes the tests slower. The IK's and the bridge's staleness timeouts
+are lengthened, because the harness's gateway shares the test process and its scheduling;
+those timeouts have their own tests (test_ik_server_targets, test_bridge_safety).
 """
 
 from __future__ import annotations
@@ -42,6 +48,7 @@ from astro_teleop.services.tracker_gateway.sources.scripted import (
     ScriptedSourceConfig,
 )
 
+WAIT_S = 30.0  # [s] bound on any one wait: only a stack that stopped reaches it
 LEFT_ARM = [
     f"left_{j}"
     for j in (
@@ -65,14 +72,42 @@ class Recorder:
 
     def __post_init__(self) -> None:
         self.inbox = Inbox(self.cls, DropCounter(), on_message=self._add)
+        self.changed = threading.Condition(self.lock)
 
     def _add(self, rec) -> None:
         with self.lock:
             self.items.append((time.perf_counter(), rec.msg))
+            self.changed.notify_all()
 
-    def since(self, t0: float) -> list:
+    def __len__(self) -> int:
         with self.lock:
-            return [m for t, m in self.items if t >= t0]
+            return len(self.items)
+
+    def wait_for(self, pred, timeout_s: float = WAIT_S, start: int | None = None):
+        """Block (no polling) until ``pred(messages)`` is truthy and return it (None on timeout).
+
+        ``pred`` gets the messages from index ``start`` on (default: those arriving after the
+        call), on every new one."""
+        with self.lock:
+            start = len(self.items) if start is None else start
+            result = None
+
+            def check():
+                nonlocal result
+                result = pred([m for _, m in self.items[start:]])
+                return result
+
+            self.changed.wait_for(check, timeout_s)
+            return result
+
+    def last(self):
+        with self.lock:
+            return self.items[-1][1]
+
+    def after(self, n: int) -> list:
+        """Messages from index ``n`` on."""
+        with self.lock:
+            return [m for _, m in self.items[n:]]
 
 
 @dataclass
@@ -101,13 +136,40 @@ class Stack:
     def axes(self, side: str, **values: float) -> None:
         self.source.override(axes={side: values})
 
-    def settle(self, seconds: float) -> float:
-        threading.Event().wait(seconds)
-        return time.perf_counter()
+    def sync(self, ik_steps: int = 3) -> TrackerFrame:
+        """Wait until the gateway has published what was set and the IK has run ``ik_steps``
+        steps on it; return that frame. The gateway samples its source once per frame, so the
+        second frame published after a change certainly carries it."""
+        frames = self.frames.wait_for(lambda f: f if len(f) >= 2 else None)
+        assert frames, "the gateway stopped publishing"
+        frame = frames[-1]
+        seq = frame.header.seq
+        done = self.commands.wait_for(
+            lambda cs: sum(c.source_seq >= seq for c in cs) >= ik_steps or None
+        )
+        assert done, "the IK stopped commanding"
+        return frame
+
+    def step_target(self, poses: dict, ik_steps: int = 3) -> None:
+        """Move the trackers one step: motion paced by the rates actually achieved."""
+        self.set(poses=poses)
+        self.sync(ik_steps)
+
+    def press(self, **buttons: bool) -> None:
+        """Press buttons until the gateway has seen them, then release them."""
+        self.set(**dict.fromkeys(buttons, True))
+        self.sync()
+        self.set(**dict.fromkeys(buttons, False))
+        self.sync()
+
+    def run_ik(self, steps: int) -> list[JointCommand]:
+        """Let the IK run ``steps`` more steps; return their commands."""
+        got = self.commands.wait_for(lambda cs: cs if len(cs) >= steps else None)
+        assert got, "the IK stopped commanding"
+        return got
 
     def last_q(self) -> np.ndarray:
-        with self.commands.lock:
-            return np.array(self.commands.items[-1][1].position_rad)
+        return np.array(self.commands.last().position_rad)
 
     def hand(self, q: np.ndarray, task: str) -> pin.SE3:
         return self.ik.task_poses(q)[task]
@@ -128,9 +190,14 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
     tmp = Path(tmp_path_factory.mktemp("operator"))
     keys = Keys()
     robot = load_robot(builtin_robot_config("astro"))
+    (tmp / "ik.toml").write_text("tracker_timeout_ms = 2000.0\njoint_state_timeout_ms = 2000.0\n")
+    (tmp / "bridge.toml").write_text("watchdog_timeout_ms = 1000.0\nmax_command_age_ms = 1000.0\n")
     with loopback_router() as (_router, ep):
         flags = ["--mode", "peer", "--connect", ep]
-        procs = {name: spawn([*CLI, name, *flags]) for name in ("bridge", "ik")}
+        procs = {
+            name: spawn([*CLI, name, "--config", str(tmp / f"{name}.toml"), *flags])
+            for name in ("bridge", "ik")
+        }
         src_cfg = ScriptedSourceConfig(seed=1, motion=False, inputs="none")
         source = ScriptedSource(src_cfg)
         neutral = ScriptedMotion(src_cfg).poses_at(0.0)
@@ -166,15 +233,10 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
             ]
             thread.start()
             try:
-                t0 = time.perf_counter()
-                while not st.commands.items and time.perf_counter() - t0 < 60.0:
-                    st.settle(0.1)
-                assert st.commands.items, "the IK server never commanded"
-                st.set(calibrate=True)
-                st.settle(0.3)
-                st.set(calibrate=False, enable=True)
-                st.settle(0.5)
-                frame = st.frames.since(0.0)[-1]
+                assert st.commands.wait_for(lambda cs: cs, 60.0), "the IK server never commanded"
+                st.press(calibrate=True)
+                st.set(enable=True)
+                frame = st.sync()
                 assert frame.operator.calibrated and frame.operator.enabled
                 yield st
             finally:
@@ -191,22 +253,27 @@ def test_deadman_release_holds_within_one_control_step(stack: Stack) -> None:
     st.set(enable=True)
     left0 = st.neutral["left"]
     for i in range(40):  # the left controller moves, the robot follows
-        st.set(poses={"left": _moved(left0, dp=(0.003 * i, 0.0, 0.002 * i))})
-        st.settle(0.011)
+        st.step_target({"left": _moved(left0, dp=(0.003 * i, 0.0, 0.002 * i))})
+    n_cmd, n_frames = len(st.commands), len(st.frames)
     st.set(enable=False)
-    t_release = st.settle(0.4)
-    disabled = [f for f in st.frames.since(t_release - 0.4) if not f.operator.enabled]
-    assert disabled, "the gateway never reported the deadman released"
-    first_off = disabled[0].header.seq
-    after = [c for c in st.commands.since(t_release - 0.4) if c.source_seq >= first_off]
-    assert len(after) > 20
+    off = st.frames.wait_for(
+        lambda f: next((m for m in f if not m.operator.enabled), None), start=n_frames
+    )
+    assert off is not None, "the gateway never reported the deadman released"
+    first_off = off.header.seq
+    after = st.commands.wait_for(
+        lambda cs: (a := [c for c in cs if c.source_seq >= first_off]) and len(a) > 20 and a,
+        start=n_cmd,
+    )
+    assert after, "the IK stopped commanding"
+    assert st.commands.after(n_cmd)[0].source_seq < first_off, "commands were missed"
     # The very first command computed from a released-deadman frame no longer moves...
     assert np.max(np.abs(after[0].velocity_rad_s)) < 1e-9
     q = np.array([c.position_rad for c in after])
     # ...and the robot is held exactly where it was.
     assert np.max(np.abs(q - q[0])) < 1e-9
     st.set(poses={"left": left0}, enable=True)
-    st.settle(0.5)
+    st.sync()
 
 
 def test_unclutched_arm_holds_and_reclutch_does_not_jump(stack: Stack) -> None:
@@ -215,17 +282,17 @@ def test_unclutched_arm_holds_and_reclutch_does_not_jump(stack: Stack) -> None:
     arm = [names.index(j) for j in LEFT_ARM]
     left0 = st.neutral["left"]
     st.set(poses={"left": left0}, enable=True, left_clutch=True)
-    t0 = st.settle(0.3)
+    st.sync()
+    n0 = len(st.commands)
     for i in range(30):  # move the controller 15 cm while clutched out
-        st.set(poses={"left": _moved(left0, dp=(0.005 * i, 0.003 * i, 0.0))})
-        st.settle(0.01)
-    st.settle(0.2)
-    held = np.array([c.position_rad for c in st.commands.since(t0)])[:, arm]
+        st.step_target({"left": _moved(left0, dp=(0.005 * i, 0.003 * i, 0.0))})
+    held = np.array([c.position_rad for c in st.commands.after(n0)])[:, arm]
+    assert len(held) > 30
     assert np.max(np.abs(held - held[0])) < 1e-9, "an unclutched arm moved"
     q_before = st.last_q()
     st.set(left_clutch=False)
-    t1 = st.settle(0.3)
-    cmds = st.commands.since(t1 - 0.3)
+    st.sync()
+    cmds = st.run_ik(75)
     hand_before = st.hand(q_before, "left_hand").translation
     jumps = [
         np.linalg.norm(st.hand(np.array(c.position_rad), "left_hand").translation - hand_before)
@@ -234,38 +301,63 @@ def test_unclutched_arm_holds_and_reclutch_does_not_jump(stack: Stack) -> None:
     assert max(jumps) < 1e-3, f"re-clutch moved the hand by {max(jumps) * 1e3:.2f} mm"
     # Motion is relative after re-clutching: moving the controller moves the hand again.
     st.set(poses={"left": _moved(left0, dp=(0.15, 0.09 + 0.05, 0.0))})
-    st.settle(1.0)
-    moved = np.linalg.norm(st.hand(st.last_q(), "left_hand").translation - hand_before)
-    assert moved > 0.02
+    moved = st.commands.wait_for(
+        lambda cs: any(
+            np.linalg.norm(st.hand(np.array(c.position_rad), "left_hand").translation - hand_before)
+            > 0.02
+            for c in cs[-1:]
+        )
+    )
+    assert moved, "the re-clutched arm did not follow the controller"
     st.set(poses={"left": left0})
-    st.settle(1.0)
+    st.sync()
+    st.run_ik(250)
 
 
 def test_grasp_type_cycles_with_wrap_and_closure_follows_trigger(stack: Stack) -> None:
     st = stack
     types = list(st.robot.config.grasp_types)
+
+    def right(grasps: list) -> object:
+        return {g.side: g for g in grasps}["right"]
+
     seen = []
     for _ in range(len(types) + 1):
         st.axes("right", thumbstick_x=1.0)
-        st.settle(0.15)
+        st.sync()
         st.axes("right", thumbstick_x=0.0)
-        t = st.settle(0.25)
-        cmd = st.grasps.since(t - 0.1)[-1]
-        seen.append({g.side: g.grasp_type for g in cmd.grasps}["right"])
+        n = len(st.grasps)
+        frame = st.sync()
+        # The grasp command computed from that frame (another key: it may arrive later).
+        cmd = st.grasps.wait_for(
+            lambda gs, o=frame.header.origin_ns: next(
+                (g for g in gs if g.header.origin_ns >= o), None
+            ),
+            start=n,
+        )
+        assert cmd is not None, "no grasp command"
+        seen.append(right(cmd.grasps).grasp_type)
     start = types.index(seen[0])
     expected = [types[(start + i) % len(types)] for i in range(len(types) + 1)]
     assert seen == expected and seen[0] == seen[-1], seen  # wrapped around the list
     for closure in (0.8, 0.3):
         st.axes("right", trigger=closure)
-        t = st.settle(1.5)
-        cmd = st.grasps.since(t - 0.2)[-1]
-        right = {g.side: g for g in cmd.grasps}["right"]
-        assert abs(right.closure - closure) < 0.06
-        state = st.states.since(t - 0.1)[-1]
-        hand = {g.side: g for g in state.grasps}["right"]
-        assert abs(hand.closure - right.closure) < 0.05, "the simulated hand did not follow"
-        assert hand.grasp_type == right.grasp_type
+        cmd = st.grasps.wait_for(
+            lambda gs, c=closure: next(
+                (g for g in gs if abs(right(g.grasps).closure - c) < 0.06), None
+            )
+        )
+        assert cmd is not None, "the grasp command did not follow the trigger"
+        target = right(cmd.grasps)
+        state = st.states.wait_for(
+            lambda ss, t=target: next(
+                (s for s in ss if abs(right(s.grasps).closure - t.closure) < 0.05), None
+            )
+        )
+        assert state is not None, "the simulated hand did not follow"
+        assert right(state.grasps).grasp_type == target.grasp_type
     st.axes("right", trigger=0.0)
+    st.sync()
 
 
 def test_hand_lock_keeps_relative_pose_while_pair_moves_and_rotates(stack: Stack) -> None:
@@ -273,12 +365,11 @@ def test_hand_lock_keeps_relative_pose_while_pair_moves_and_rotates(stack: Stack
     L0, R0 = st.neutral["left"], st.neutral["right"]
     centre = 0.5 * (np.asarray(L0.position_m) + np.asarray(R0.position_m))
     st.set(poses={"left": L0, "right": R0}, enable=True)
-    st.settle(0.5)
-    st.set(hand_lock=True)
-    st.settle(0.2)
-    st.set(hand_lock=False)
-    t0 = st.settle(0.3)
-    assert st.frames.since(t0 - 0.2)[-1].operator.hand_lock
+    st.sync()
+    st.run_ik(125)  # the hands settle at the neutral targets
+    st.press(hand_lock=True)
+    assert st.frames.last().operator.hand_lock
+    n0 = len(st.commands)
     q_lock = st.last_q()
     rel0 = st.hand(q_lock, "left_hand").inverse() * st.hand(q_lock, "right_hand")
     n = 150
@@ -287,15 +378,14 @@ def test_hand_lock_keeps_relative_pose_while_pair_moves_and_rotates(stack: Stack
         kw = {"dp": (0.12 * s, 0.0, 0.06 * s), "yaw_rad": np.radians(20.0) * s, "about": centre}
         # The controllers also wobble independently: the lock follows their mean motion.
         wob = 0.01 * np.sin(7.0 * s)
-        st.set(
-            poses={
+        st.step_target(
+            {
                 "left": _moved(L0, **kw),
                 "right": _moved(R0, **kw | {"dp": (0.12 * s, wob, 0.06 * s - wob)}),
             }
         )
-        st.settle(0.012)
-    t1 = st.settle(1.0)
-    cmds = st.commands.since(t0)
+    st.run_ik(250)
+    cmds = st.commands.after(n0)
     assert len(cmds) > 200
     errs_m, errs_rad, min_d = [], [], np.inf
     for c in cmds[::5]:
@@ -318,15 +408,14 @@ def test_hand_lock_keeps_relative_pose_while_pair_moves_and_rotates(stack: Stack
     assert min_d >= 0.0
     # Releasing the lock causes no jump.
     q_before = st.last_q()
-    st.set(hand_lock=True)
-    st.settle(0.2)
-    st.set(hand_lock=False)
-    t2 = st.settle(0.3)
-    assert not st.frames.since(t2 - 0.2)[-1].operator.hand_lock
+    n1 = len(st.commands)
+    st.press(hand_lock=True)
+    assert not st.frames.last().operator.hand_lock
+    st.run_ik(75)
     hand_before = st.hand(q_before, "left_hand").translation
     jump = max(
         np.linalg.norm(st.hand(np.array(c.position_rad), "left_hand").translation - hand_before)
-        for c in st.commands.since(t1)
+        for c in st.commands.after(n1)
     )
     assert jump < 2e-3
 
@@ -341,9 +430,9 @@ def test_ik_diagnostics_report_solve_time_pairs_and_latency(stack: Stack) -> Non
         st = stack
         L0, R0 = st.neutral["left"], st.neutral["right"]
         st.set(poses={"left": L0, "right": R0}, enable=False)  # re-anchor at neutral trackers
-        st.settle(0.3)
+        st.sync()
         st.set(enable=True)
-        st.settle(0.3)
+        st.sync()
         st.set(
             poses={
                 "left": _moved(L0, dp=(0.0, -0.3, 0.0)),
@@ -351,9 +440,12 @@ def test_ik_diagnostics_report_solve_time_pairs_and_latency(stack: Stack) -> Non
             },
             enable=True,
         )
-        t = st.settle(2.5)
+        # Wait for the pairs to come in range however slowly the machine runs.
+        diag = rec.wait_for(
+            lambda ds: next((d for d in ds if d.values.get("active_pairs", 0.0) > 0), None)
+        )
         sub.undeclare()
-    diag = rec.since(t - 1.0)[-1]
+    assert diag is not None, "the IK never reported a barrier pair in range"
     stages = {lat.stage for lat in diag.latencies}
     assert {"ik_solve", "ik_step", "trackers->ik", "sensed->ik"} <= stages
     assert diag.counters["ik_failures"] == 0 and diag.counters["steps"] > 0
@@ -362,4 +454,4 @@ def test_ik_diagnostics_report_solve_time_pairs_and_latency(stack: Stack) -> Non
     # The closest of all checked pairs is among those in range.
     assert min(pairs.values()) == pytest.approx(diag.values["min_distance_m"], abs=1e-12)
     st.set(poses={"left": L0, "right": R0})
-    st.settle(1.5)
+    st.sync()
