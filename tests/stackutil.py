@@ -8,6 +8,7 @@ import subprocess
 import sys
 import threading
 import time
+import urllib.request
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -141,3 +142,12 @@ def robot_moves(obs: Observer, min_range_rad: float = 0.05) -> bool:
         return False
     q = np.array(follow[-500:])
     return float(np.max(q.max(axis=0) - q.min(axis=0))) > min_range_rad
+
+
+def http_ok(url: str) -> bool:
+    """The URL answers HTTP 200 (within 2 s)."""
+    try:
+        with urllib.request.urlopen(url, timeout=2) as resp:
+            return resp.status == 200
+    except OSError:
+        return False

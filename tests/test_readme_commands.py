@@ -20,12 +20,11 @@ import signal
 import subprocess
 import sys
 import time
-import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from stackutil import all_services_alive, observe, robot_moves
+from stackutil import all_services_alive, http_ok, observe, robot_moves
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
@@ -85,14 +84,6 @@ def _start(line: str, cwd: Path) -> subprocess.Popen[str]:
     )
 
 
-def _http_ok(url: str) -> bool:
-    try:
-        with urllib.request.urlopen(url, timeout=2) as resp:
-            return resp.status == 200
-    except OSError:
-        return False
-
-
 def test_readme_quick_start_is_up_and_test() -> None:
     assert readme_commands("Quick start") == ["./teleop up", "./teleop test"]
     assert "./teleop test" in (ROOT / ".ci" / "run").read_text(), "CI runs the README's tests"
@@ -109,7 +100,7 @@ def test_quick_start_up_as_written_moves_the_robot_and_stops_on_ctrl_c(clone: Pa
             t_up = time.monotonic() - t0
             assert obs.wait(lambda: robot_moves(obs), 60.0), "the robot never moved"
             t_moving = time.monotonic() - t0
-            assert obs.wait(lambda: _http_ok(PREVIEW_URL), 30.0)
+            assert obs.wait(lambda: http_ok(PREVIEW_URL), 30.0)
     finally:
         took_s, out = _stop(proc)
     print(f"\nfresh copy: services up after {t_up:.0f} s, robot moving after {t_moving:.0f} s")
@@ -156,7 +147,7 @@ def test_running_across_machines_as_written(clone: Path) -> None:
         with observe(DEFAULT_ENDPOINT) as obs:
             assert obs.wait(lambda: all_services_alive(obs), 120.0), obs.alive
             assert obs.wait(lambda: len(obs.states) > 50, 30.0), "the bridge publishes nothing"
-            assert obs.wait(lambda: _http_ok(PREVIEW_URL), 30.0), "the preview does not answer"
+            assert obs.wait(lambda: http_ok(PREVIEW_URL), 30.0), "the preview does not answer"
             assert obs.wait(lambda: {"ik", "bridge"} <= obs.diagnostics.keys(), 10.0)
     finally:
         # Services first, the router they talk through last.

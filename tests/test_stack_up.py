@@ -6,19 +6,18 @@ import os
 import signal
 import subprocess
 import threading
-import urllib.request
 
 import numpy as np
 from netutil import free_port
-from stackutil import CLI, all_services_alive, interrupt_and_wait, observe, robot_moves, spawn
-
-
-def _http_ok(url: str) -> bool:
-    try:
-        with urllib.request.urlopen(url, timeout=2) as resp:
-            return resp.status == 200
-    except OSError:
-        return False
+from stackutil import (
+    CLI,
+    all_services_alive,
+    http_ok,
+    interrupt_and_wait,
+    observe,
+    robot_moves,
+    spawn,
+)
 
 
 def test_up_runs_the_whole_stack_moves_the_robot_and_stops_within_2s() -> None:
@@ -28,7 +27,7 @@ def test_up_runs_the_whole_stack_moves_the_robot_and_stops_within_2s() -> None:
         with observe(f"tcp/127.0.0.1:{port}") as obs:
             assert obs.wait(lambda: all_services_alive(obs), 60.0), obs.alive
             assert obs.wait(lambda: robot_moves(obs), 30.0), "scripted operator never moved it"
-            assert obs.wait(lambda: _http_ok(f"http://127.0.0.1:{web}/"), 30.0)
+            assert obs.wait(lambda: http_ok(f"http://127.0.0.1:{web}/"), 30.0)
             assert obs.wait(lambda: {"ik", "bridge"} <= obs.diagnostics.keys(), 5.0)
             ik, bridge = obs.diagnostics["ik"], obs.diagnostics["bridge"]
             # Rates are measured in benchmarks; here only a gross stall fails (shared 2-core VMs).
