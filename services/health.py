@@ -167,6 +167,9 @@ def run(args: argparse.Namespace) -> int:
     from astro_teleop.common.config import load_toml
 
     config = load_toml(HealthConfig, args.config, common_overrides(args))
+    if config.zenoh.mode == "router":
+        print(f"{args.service}: --mode router: a check is a client or a peer", file=sys.stderr)
+        return 2
     try:
         if args.service == "router":
             line = check_router(config.zenoh, args.timeout_s)
