@@ -162,6 +162,10 @@ def child_commands(cfg: UpConfig, log_level: str) -> dict[str, list[str]]:
         "peer",
         "--connect",
         cfg.endpoint,
+        # Local services talk on loopback only (a peer listens on every interface by default,
+        # and peers that meet at the router link to each other directly).
+        "--listen",
+        "tcp/127.0.0.1:0",
         "--robot-id",
         cfg.network.robot_id,
         "--key-prefix",

@@ -26,5 +26,7 @@ def loopback_router(port: int | None = None) -> Iterator[tuple[zenoh.Session, st
 
 
 def peer_config(endpoint: str) -> ZenohConfig:
-    """A peer that reaches the router at ``endpoint`` (multicast scouting off)."""
-    return ZenohConfig(mode="peer", connect=[endpoint])
+    """A peer that reaches the router at ``endpoint`` (multicast scouting off) and listens on
+    loopback only: by default a peer listens on every interface, and the peers it meets at the
+    router would link to it over the machine's external address."""
+    return ZenohConfig(mode="peer", connect=[endpoint], listen=["tcp/127.0.0.1:0"])

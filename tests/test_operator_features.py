@@ -193,7 +193,7 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
     (tmp / "ik.toml").write_text("tracker_timeout_ms = 2000.0\njoint_state_timeout_ms = 2000.0\n")
     (tmp / "bridge.toml").write_text("watchdog_timeout_ms = 1000.0\nmax_command_age_ms = 1000.0\n")
     with loopback_router() as (_router, ep):
-        flags = ["--mode", "peer", "--connect", ep]
+        flags = ["--mode", "peer", "--connect", ep, "--listen", "tcp/127.0.0.1:0"]
         procs = {
             name: spawn([*CLI, name, "--config", str(tmp / f"{name}.toml"), *flags])
             for name in ("bridge", "ik")
