@@ -110,6 +110,13 @@ def test_quick_start_up_as_written_moves_the_robot_and_stops_on_ctrl_c(clone: Pa
     services = sorted(re.findall(r"^astro-teleop up: (\w+) up$", out.stdout, re.M))
     assert services == ["bridge", "gateway", "ik", "preview"], lines
     assert len(lines) == 5 and PREVIEW_URL in lines[-1], lines
+    # A quiet install: the bootstrap's pip run shows no warning of the project's packaging.
+    noisy = [
+        line
+        for line in out.stderr.splitlines()
+        if re.search(r"setuptools|BuildBackendWarning|^\s*!!", line)
+    ]
+    assert not noisy, "\n".join(noisy)
 
 
 class _Output:
