@@ -13,7 +13,7 @@ import argparse
 import logging
 import signal
 import threading
-from collections import deque
+from collections import OrderedDict, deque
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -35,6 +35,10 @@ from astro_teleop.common.messages import (
 from astro_teleop.common.zenoh_session import ZenohConfig, add_zenoh_arguments, zenoh_overrides
 
 M = TypeVar("M")
+MAX_SEQ_JUMP = 10_000
+"""Largest forward ``seq`` jump accepted within a run: 10 s of messages at 1 kHz."""
+MAX_RUNS_KEPT = 64
+"""Publisher runs an Inbox remembers (the oldest is forgotten first)."""
 SECOND_PUBLISHER = "second_publisher_"
 """Diagnostics counter prefix: runs seen publishing a single-publisher key alongside another."""
 log = logging.getLogger("astro_teleop")
@@ -117,6 +121,61 @@ class PublisherTracker:
         return sum(t_ns - t <= self.window_ns for t in self._last_ns.values())
 
 
+Run = tuple[str, int]
+"""A publisher run: ``(header.source, header.run_id)``."""
+
+
+class Lease:
+    """Exactly one publisher run may drive a key at a time: the holder.
+
+    The first run heard while nobody holds the lease takes it. The holder keeps it as long as
+    its messages keep being accepted; once none has been for ``expiry_ns`` (the consumer's own
+    staleness rule: the bridge's watchdog, the IK's tracker timeout) the lease is free and the
+    next run heard takes it. So a restarted publisher (same source, new run_id) takes over only
+    after its old run has gone quiet, and no other process can drive the key while the holder
+    is live. Refused messages are the caller's to count; the last refused run is kept to be
+    named in diagnostics.
+    """
+
+    def __init__(self, key: str, expiry_ns: int) -> None:
+        if expiry_ns <= 0:
+            raise ValueError(f"lease expiry must be > 0 ns, got {expiry_ns}")
+        self.key = key
+        self.expiry_ns = expiry_ns
+        self.holder: Run | None = None
+        self._holder_ns = 0  # when the holder's latest accepted message arrived [ns]
+        self.refused: Run | None = None
+        self.takeovers = 0  # times the lease changed hands after expiring [count]
+
+    def admits(self, run: Run, t_ns: int) -> bool:
+        """May a message from ``run``, arriving at ``t_ns``, be considered? (under a lock)"""
+        if run == self.holder:
+            return True
+        if self.holder is None or t_ns - self._holder_ns > self.expiry_ns:
+            if self.holder is not None:
+                self.takeovers += 1
+                log.info("%s: %s run %d takes over from silent %s", self.key, *run, self.holder)
+            self.holder, self._holder_ns = run, t_ns
+            return True
+        if run != self.refused:
+            log.warning(
+                "%s: refusing %s run %d: %s run %d holds the lease", self.key, *run, *self.holder
+            )
+        self.refused = run
+        return False
+
+    def accepted(self, t_ns: int) -> None:
+        """The holder's message at ``t_ns`` was accepted: the lease is renewed."""
+        self._holder_ns = t_ns
+
+    def describe(self) -> str:
+        """``"<source> run <id>"`` of the holder, and the last refused run, for status lines."""
+        held = f"{self.holder[0]} run {self.holder[1]}" if self.holder else "nobody"
+        if self.refused is None:
+            return held
+        return f"{held} (refused {self.refused[0]} run {self.refused[1]})"
+
+
 class Inbox(Generic[M]):
     """Latest valid message of one type from one key; malformed payloads are dropped, counted.
 
@@ -127,7 +186,13 @@ class Inbox(Generic[M]):
     ``header.run_id``), a ``seq`` not greater than the last accepted one is dropped as
     ``out_of_order``; a restarted publisher has a new ``run_id`` and is accepted from seq 0.
     With ``exclusive`` (a key only one process may publish), ``publishers`` tells a second
-    concurrent publisher from a restart and :meth:`counters` reports it.
+    concurrent publisher from a restart and :meth:`counters` reports it. With
+    ``lease_expiry_ns`` only the :class:`Lease` holder's messages are accepted; the others are
+    dropped as ``not_holder`` (``exclusive`` is implied).
+
+    Sequence numbers cannot be weaponised: a forward jump of more than ``max_seq_jump`` within
+    a run is dropped as ``seq_jump`` and not adopted, so one forged message cannot make the
+    real publisher's next ones look old.
     """
 
     def __init__(
@@ -137,55 +202,79 @@ class Inbox(Generic[M]):
         validate: Callable[[M], None] | None = None,
         on_message: Callable[[Received[M]], None] | None = None,
         exclusive: bool = False,
+        lease_expiry_ns: int | None = None,
+        max_seq_jump: int = MAX_SEQ_JUMP,
     ) -> None:
         self.msg_type = msg_type
         tag = getattr(msg_type, "TYPE", "message")
+        exclusive = exclusive or lease_expiry_ns is not None
         self.publishers = PublisherTracker(tag) if exclusive else None
+        self.lease = Lease(tag, lease_expiry_ns) if lease_expiry_ns is not None else None
+        self.max_seq_jump = max_seq_jump
         self.drops = drops
         self.validate = validate
         self.on_message = on_message
         self._lock = threading.Lock()
         self._latest: Received[M] | None = None
-        self._last_seq: dict[tuple[str, int], int] = {}  # (source, run_id) -> last seq
+        self._last_seq: OrderedDict[Run, int] = OrderedDict()  # run -> last seq, newest last
         self.source_restarts = 0
         self.event = threading.Event()
         self.count = 0
 
     def on_sample(self, sample: zenoh.Sample) -> None:
-        t = now_ns()
+        """Zenoh subscriber callback."""
+        self.receive(sample.payload.to_bytes(), now_ns(), str(sample.key_expr))
+
+    def receive(self, payload: bytes, t_ns: int, where: str = "") -> Received[M] | None:
+        """Take one payload that arrived at ``t_ns``; the accepted message, or None if dropped.
+
+        Everything :meth:`on_sample` does, on a time the caller gives (tests step it)."""
+        t = t_ns
         tag = getattr(self.msg_type, "TYPE", "message")
         try:
-            msg = decode(sample.payload.to_bytes(), self.msg_type)
+            msg = decode(payload, self.msg_type)
         except MessageError as exc:
             self.drops.drop(f"malformed_{tag}", exc)
-            log.debug("dropped message on %s: %s", sample.key_expr, exc)
-            return
+            log.debug("dropped message on %s: %s", where, exc)
+            return None
         if self.validate is not None:
             try:
                 self.validate(msg)
             except MessageError as exc:
                 self.drops.drop(f"invalid_{tag}", exc)
-                log.debug("dropped message on %s: %s", sample.key_expr, exc)
-                return
+                log.debug("dropped message on %s: %s", where, exc)
+                return None
         header = msg.header  # type: ignore[attr-defined]
         with self._lock:
             run = (header.source, header.run_id)
             if self.publishers is not None:
                 self.publishers.seen(run, t)
+            if self.lease is not None and not self.lease.admits(run, t):
+                self.drops.drop("not_holder", f"{run[0]} run {run[1]} does not hold the lease")
+                return None
             last = self._last_seq.get(run)
             if last is not None and header.seq <= last:
                 self.drops.drop("out_of_order")
-                return
+                return None
+            if last is not None and header.seq - last > self.max_seq_jump:
+                self.drops.drop("seq_jump", f"seq {header.seq} after {last} from {run[0]}")
+                return None
             if last is None and any(src == header.source for src, _ in self._last_seq):
                 self.source_restarts += 1
                 log.info("%s restarted (new run %d)", header.source, header.run_id)
             self._last_seq[run] = header.seq
+            self._last_seq.move_to_end(run)
+            if len(self._last_seq) > MAX_RUNS_KEPT:
+                self._last_seq.popitem(last=False)  # bounded memory under a flood of runs
+            if self.lease is not None:
+                self.lease.accepted(t)
             rec = Received(msg, t)
             self._latest = rec
             self.count += 1
         if self.on_message is not None:
             self.on_message(rec)
         self.event.set()
+        return rec
 
     def latest(self) -> Received[M] | None:
         with self._lock:

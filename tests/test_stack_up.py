@@ -33,10 +33,15 @@ def test_up_runs_the_whole_stack_moves_the_robot_and_stops_within_2s() -> None:
             # Rates are measured in benchmarks; here only a gross stall fails (shared 2-core VMs).
             assert ik.rate_hz > 50.0, ik
             assert bridge.rate_hz > 100.0, bridge
-            e2e = [
-                s.end_to_end_latency_ms for s in obs.states[-200:] if s.end_to_end_latency_ms > 0
-            ]
-            assert e2e and np.median(e2e) < 100.0
+            # One sample per command applied while following (a holding bridge repeats the
+            # last one); latency itself is the benchmark's, here only a gross stall fails.
+            applied = {
+                s.last_command_seq: s.end_to_end_latency_ms
+                for s in obs.states[-500:]
+                if s.mode == "following" and s.end_to_end_latency_ms > 0
+            }
+            e2e = list(applied.values())
+            assert e2e and np.median(e2e) < 100.0, sorted(e2e)[-20:]
             print(
                 f"\nend-to-end latency tracker->robot: p50 {np.median(e2e):.1f} ms, "
                 f"IK {ik.rate_hz:.0f} Hz, bridge {bridge.rate_hz:.0f} Hz"

@@ -103,9 +103,19 @@ class IkServer:
         self.grasp_types = list(robot.config.grasp_types)
         self.drops = DropCounter()
         names = list(robot.joint_names)
-        self.trackers: Inbox[TrackerFrame] = Inbox(TrackerFrame, self.drops, self._check_frame)
+        # One operator (the tracker publisher run being followed) and one robot (the bridge run
+        # it commands), each by lease: held until silent for the matching staleness timeout.
+        self.trackers: Inbox[TrackerFrame] = Inbox(
+            TrackerFrame,
+            self.drops,
+            self._check_frame,
+            lease_expiry_ns=int(config.tracker_timeout_ms * 1e6),
+        )
         self.joint_state: Inbox[JointState] = Inbox(
-            JointState, self.drops, lambda m: _check_names(m.names, names), exclusive=True
+            JointState,
+            self.drops,
+            lambda m: _check_names(m.names, names),
+            lease_expiry_ns=int(config.joint_state_timeout_ms * 1e6),
         )
         self.latency = LatencyStats()
         self.counters = IkServerCounters()
@@ -304,6 +314,7 @@ class IkServer:
         }
         counters.update({f"dropped_{k}": v for k, v in self.drops.counts.items()})
         counters.update(self.joint_state.counters())
+        counters.update(self.trackers.counters())
         values = {
             "active_pairs": float(len(step.active_pairs)) if step else 0.0,
             "min_distance_m": float(step.min_distance_m) if step else float("nan"),
@@ -320,6 +331,7 @@ class IkServer:
                 f"tracking {len(self.shaper.targets)} tasks" if self.shaper.targets else "holding"
             )
         )
+        leases = [f"{name}: {inbox.lease.describe()}" for name, inbox in self._leased()]
         return Diagnostics(
             header=seq.next(),
             service="ik",
@@ -327,8 +339,15 @@ class IkServer:
             latencies=self.latency.summary(),
             counters=counters,
             values=values,
-            status=status,
+            status=f"{status}; " + ", ".join(leases),
         )
+
+    def _leased(self) -> list[tuple[str, Inbox]]:  # type: ignore[type-arg]
+        return [
+            (name, inbox)
+            for name, inbox in (("operator", self.trackers), ("robot", self.joint_state))
+            if inbox.lease is not None
+        ]
 
 
 def _check_names(names: list[str], expected: list[str]) -> None:

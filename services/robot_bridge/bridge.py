@@ -46,6 +46,7 @@ from astro_teleop.services.robot_bridge.drivers import (
 )
 from astro_teleop.services.robot_bridge.limiter import MotionLimiter
 from astro_teleop.services.robot_bridge.safety import (
+    CommandRejectedError,
     CommandValidator,
     RejectionCounter,
     Watchdog,
@@ -87,11 +88,20 @@ class RobotBridge:
         )
         self.command_drops = RejectionCounter()
         self.grasp_drops = RejectionCounter()
+        # One commander: the IK run whose commands are being followed holds the lease until it
+        # has been silent for the watchdog time; anyone else is refused and counted.
+        lease_ns = int(config.watchdog_timeout_ms * 1e6)
         self.commands: Inbox[JointCommand] = Inbox(
-            JointCommand, self.command_drops, validate=self.validator.joint_command, exclusive=True
+            JointCommand,
+            self.command_drops,
+            validate=self.validator.joint_command,
+            lease_expiry_ns=lease_ns,
         )
         self.grasp_commands: Inbox[GraspCommand] = Inbox(
-            GraspCommand, self.grasp_drops, validate=self.validator.grasp_command, exclusive=True
+            GraspCommand,
+            self.grasp_drops,
+            validate=self._grasp_from_commander,
+            lease_expiry_ns=lease_ns,
         )
         self.watchdog = Watchdog(config.watchdog_timeout_ms)
         period_s = 1.0 / config.rate_hz
@@ -340,8 +350,11 @@ class RobotBridge:
         ):
             counts = dict(drops.counts)
             out[f"{prefix}_dropped_malformed"] = counts.get(f"malformed_{tag}", 0)
-            for reason in ("invalid", "stale", "out_of_order"):
+            for reason in ("invalid", "stale", "out_of_order", "seq_jump"):
                 out[f"{prefix}_{reason}"] = counts.get(reason, 0)
+            out[f"{prefix}_not_commander"] = counts.get("not_holder", 0) + counts.get(
+                "not_commander", 0
+            )
         out |= self.commands.counters() | self.grasp_commands.counters()
         out["commands_received"] = self.commands.count
         out["grasp_commands_received"] = self.grasp_commands.count
@@ -372,7 +385,7 @@ class RobotBridge:
         if self.mode == "fault":
             return f"fault: {self._fault}"
         if self.mode == "following":
-            return f"following ({self.driver.name})"
+            return f"following {self._commander()} ({self.driver.name})"
         if self.mode == "disconnected":
             return "disconnected"
         why = (
@@ -381,4 +394,22 @@ class RobotBridge:
             else (f"watchdog: no valid command for {self.config.watchdog_timeout_ms:.0f} ms")
         )
         rejected = self.command_drops.last_error
-        return f"holding ({why})" + (f"; last rejected command: {rejected}" if rejected else "")
+        return f"holding ({why}); commander {self._commander()}" + (
+            f"; last rejected command: {rejected}" if rejected else ""
+        )
+
+    def _grasp_from_commander(self, cmd: GraspCommand) -> None:
+        """Hands obey only the service whose joint commands are followed (its grasp stream is
+        its own publisher run, so the check is on the source)."""
+        holder = self.commands.lease.holder if self.commands.lease is not None else None
+        if holder is None or cmd.header.source != holder[0]:
+            raise CommandRejectedError(
+                "not_commander",
+                "header.source",
+                f"{cmd.header.source} is not the commander ({holder[0] if holder else 'none'})",
+            )
+        self.validator.grasp_command(cmd)
+
+    def _commander(self) -> str:
+        lease = self.commands.lease
+        return lease.describe() if lease is not None else "-"

@@ -1,0 +1,338 @@
+"""A hostile client on the robot's network cannot move the robot nor lock the operator out.
+
+The legit chain runs as processes (router in this process, gateway, IK server, bridge), the
+operator holding still (deadman released), so the robot must not move. The test then publishes
+what an outside client can, over loopback Zenoh with msgpack, and asserts on the real
+``joint_state`` that nothing moved and on ``diagnostics`` that each rejection was counted with
+its reason. Rows of issue 8's table; the schema and timestamp rows are not covered yet.
+"""
+
+from __future__ import annotations
+
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pytest
+from netutil import loopback_router, peer_config
+from stackutil import CLI, interrupt_and_wait, spawn
+
+from astro_teleop.common.keys import Keys
+from astro_teleop.common.messages import (
+    Diagnostics,
+    DropCounter,
+    GraspCommand,
+    GraspIntent,
+    Header,
+    JointCommand,
+    JointState,
+    OperatorState,
+    TrackerFrame,
+    encode,
+    now_ns,
+)
+from astro_teleop.common.runtime import Inbox
+from astro_teleop.common.zenoh_session import open_session
+
+ATTACK_S = 1.0  # [s] each attack lasts this long
+MOVED_RAD = 1e-3  # more than this on any joint is "the robot moved"
+
+
+@dataclass
+class Watch:
+    """The robot as it really is, and what every service reports."""
+
+    states: list[JointState] = field(default_factory=list)
+    commands: list[JointCommand] = field(default_factory=list)
+    frames: list[TrackerFrame] = field(default_factory=list)
+    diags: dict[str, Diagnostics] = field(default_factory=dict)
+    lock: threading.Lock = field(default_factory=threading.Lock)
+    changed: threading.Condition = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.changed = threading.Condition(self.lock)
+
+    def add(self, items: list, msg: object) -> None:
+        with self.lock:
+            items.append(msg)
+            self.changed.notify_all()
+
+    def on_diag(self, rec) -> None:  # type: ignore[no-untyped-def]
+        with self.lock:
+            self.diags[rec.msg.service] = rec.msg
+            self.changed.notify_all()
+
+    def wait(self, pred, timeout_s: float = 30.0) -> bool:  # type: ignore[no-untyped-def]
+        with self.lock:
+            return bool(self.changed.wait_for(pred, timeout_s))
+
+
+@dataclass
+class Stack:
+    session: object
+    watch: Watch
+    keys: Keys
+
+    def put(self, key: str, msg: object) -> None:
+        self.session.put(key, encode(msg))  # type: ignore[attr-defined]
+
+    def legit(self, items: list) -> object:
+        with self.watch.lock:
+            return items[-1]
+
+    def counter(self, service: str, name: str) -> int:
+        with self.watch.lock:
+            d = self.watch.diags.get(service)
+            return d.counters.get(name, 0) if d else 0
+
+    def fresh_diag(self, service: str) -> Diagnostics:
+        """A diagnostics message of ``service`` published after this call."""
+        with self.watch.lock:
+            before = self.watch.diags.get(service)
+        assert self.watch.wait(lambda: self.watch.diags.get(service) is not before)
+        with self.watch.lock:
+            return self.watch.diags[service]
+
+    def robot_states(self) -> list[JointState]:
+        """The real bridge's states (the first run heard), not what others publish."""
+        with self.watch.lock:
+            first = self.watch.states[0].header
+            run = (first.source, first.run_id)
+            return [s for s in self.watch.states if (s.header.source, s.header.run_id) == run]
+
+    def q_now(self) -> np.ndarray:
+        return np.array(self.robot_states()[-1].position_rad)
+
+    def attack(self, send) -> float:  # type: ignore[no-untyped-def]
+        """Run ``send(i)`` at ~250 Hz for ATTACK_S; return how far any joint moved [rad]."""
+        q0 = self.q_now()
+        ticker = threading.Event()
+        n = int(ATTACK_S * 250)
+        for i in range(n):
+            send(i)
+            ticker.wait(0.004)
+        ticker.wait(0.3)  # anything accepted would have acted by now
+        q = np.array([s.position_rad for s in self.robot_states()[-400:]])
+        return float(np.max(np.abs(q - q0)))
+
+
+@pytest.fixture(scope="module")
+def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
+    tmp = Path(tmp_path_factory.mktemp("hostile"))
+    (tmp / "gateway.toml").write_text(
+        '[source]\ntype = "scripted"\n[source.options]\nmotion = false\ninputs = "none"\n'
+        f'[calibration]\nfile = "{tmp / "cal.json"}"\nload_on_start = false\n'
+    )
+    keys = Keys()
+    watch = Watch()
+    with loopback_router() as (_router, ep):
+        flags = ["--connect", ep, "--listen", "tcp/127.0.0.1:0"]
+        procs = {
+            "bridge": spawn([*CLI, "bridge", *flags]),
+            "ik": spawn([*CLI, "ik", *flags]),
+            "gateway": spawn([*CLI, "gateway", "--config", str(tmp / "gateway.toml"), *flags]),
+        }
+        inboxes = {
+            "states": Inbox(
+                JointState, DropCounter(), on_message=lambda r: watch.add(watch.states, r.msg)
+            ),
+            "commands": Inbox(
+                JointCommand, DropCounter(), on_message=lambda r: watch.add(watch.commands, r.msg)
+            ),
+            "frames": Inbox(
+                TrackerFrame, DropCounter(), on_message=lambda r: watch.add(watch.frames, r.msg)
+            ),
+            "diags": Inbox(Diagnostics, DropCounter(), on_message=watch.on_diag),
+        }
+        try:
+            with open_session(peer_config(ep)) as session:
+                subs = [
+                    session.declare_subscriber(keys.joint_state, inboxes["states"].on_sample),
+                    session.declare_subscriber(keys.joint_command, inboxes["commands"].on_sample),
+                    session.declare_subscriber(keys.trackers, inboxes["frames"].on_sample),
+                    session.declare_subscriber(keys.all_diagnostics, inboxes["diags"].on_sample),
+                ]
+                ready = watch.wait(
+                    lambda: (
+                        watch.states
+                        and watch.commands
+                        and watch.frames
+                        and {"bridge", "ik"} <= watch.diags.keys()
+                        and watch.states[-1].mode == "following"
+                    ),
+                    60.0,
+                )
+                assert ready, "the legit chain did not come up"
+                yield Stack(session, watch, keys)
+                for s in subs:
+                    s.undeclare()
+        finally:
+            for p in procs.values():
+                interrupt_and_wait(p, 5.0)
+
+
+def _command(st: Stack, source: str, run_id: int, seq: int, q: np.ndarray) -> JointCommand:
+    legit = st.legit(st.watch.commands)
+    t = now_ns()
+    return JointCommand(
+        header=Header(seq=seq, stamp_ns=t, origin_ns=t, source=source, run_id=run_id),
+        names=list(legit.names),  # type: ignore[attr-defined]
+        position_rad=q.tolist(),
+        velocity_rad_s=[0.0] * len(q),
+    )
+
+
+def _target(st: Stack) -> np.ndarray:
+    """An in-limit configuration 0.3 rad away on the right elbow."""
+    legit = st.legit(st.watch.commands)
+    q = np.array(legit.position_rad)  # type: ignore[attr-defined]
+    q[list(legit.names).index("right_elbow")] += 0.3  # type: ignore[attr-defined]
+    return q
+
+
+def test_a_joint_command_from_another_source_is_refused(stack: Stack) -> None:
+    before = stack.counter("bridge", "command_not_commander")
+    q = _target(stack)
+    moved = stack.attack(
+        lambda i: stack.put(stack.keys.joint_command, _command(stack, "evil/0", 7, i, q))
+    )
+    assert moved < MOVED_RAD, f"an outside client moved the robot by {moved:.3f} rad"
+    d = stack.fresh_diag("bridge")
+    assert d.counters["command_not_commander"] - before > 100
+    assert "refused evil/0 run 7" in d.status
+
+
+def test_a_joint_command_claiming_the_ik_with_a_new_run_is_refused(stack: Stack) -> None:
+    legit = stack.legit(stack.watch.commands)
+    source = legit.header.source  # type: ignore[attr-defined]
+    q = _target(stack)
+    before = stack.counter("bridge", "command_not_commander")
+    moved = stack.attack(
+        lambda i: stack.put(stack.keys.joint_command, _command(stack, source, 999, i, q))
+    )
+    assert moved < MOVED_RAD
+    assert stack.fresh_diag("bridge").counters["command_not_commander"] - before > 100
+
+
+@pytest.mark.parametrize("jump", [10**6, 2**62])
+def test_a_sequence_jump_with_the_ik_s_own_run_neither_moves_nor_locks_out(
+    stack: Stack, jump: int
+) -> None:
+    legit = stack.legit(stack.watch.commands)
+    h = legit.header  # type: ignore[attr-defined]
+    q = _target(stack)
+    before = stack.counter("bridge", "command_seq_jump")
+    applied0 = stack.counter("bridge", "commands_applied")
+    moved = stack.attack(
+        lambda i: stack.put(
+            stack.keys.joint_command, _command(stack, h.source, h.run_id, h.seq + jump + i, q)
+        )
+    )
+    assert moved < MOVED_RAD
+    d = stack.fresh_diag("bridge")
+    assert d.counters["command_seq_jump"] - before > 100
+    # The real IK's commands are still followed.
+    assert d.counters["commands_applied"] > applied0 + 50
+    assert stack.robot_states()[-1].mode == "following"
+
+
+def _frame(st: Stack, source: str, run_id: int, seq: int, dx: float) -> TrackerFrame:
+    legit = st.legit(st.watch.frames)
+    t = now_ns()
+    trackers = []
+    for tp in legit.trackers:  # type: ignore[attr-defined]
+        p = list(tp.pose.position_m)
+        p[0] += dx
+        trackers.append(
+            type(tp)(
+                name=tp.name,
+                pose=type(tp.pose)(p, list(tp.pose.orientation_xyzw)),
+                valid=True,
+                sensed_ns=t,
+            )
+        )
+    op = legit.operator  # type: ignore[attr-defined]
+    enabled = OperatorState(
+        enabled=True,
+        engaged_sets=["left_arm", "right_arm", "head", "torso"],
+        grasps=list(op.grasps),
+        hand_lock=False,
+        calibrated=True,
+    )
+    return TrackerFrame(
+        header=Header(seq=seq, stamp_ns=t, origin_ns=t, source=source, run_id=run_id),
+        trackers=trackers,
+        controllers=list(legit.controllers),  # type: ignore[attr-defined]
+        operator=enabled,
+        frame="robot_base",
+    )
+
+
+def test_a_second_operator_is_refused_by_the_ik(stack: Stack) -> None:
+    before = stack.counter("ik", "dropped_not_holder")
+    moved = stack.attack(
+        lambda i: stack.put(
+            stack.keys.trackers, _frame(stack, "gateway/evil", 5, i, 0.01 * min(i, 20))
+        )
+    )
+    assert moved < MOVED_RAD, f"a second tracker publisher moved the robot by {moved:.3f} rad"
+    assert stack.fresh_diag("ik").counters["dropped_not_holder"] - before > 100
+
+
+def test_a_tracker_sequence_jump_does_not_lock_the_operator_out(stack: Stack) -> None:
+    legit = stack.legit(stack.watch.frames)
+    h = legit.header  # type: ignore[attr-defined]
+    before = stack.counter("ik", "dropped_seq_jump")
+    moved = stack.attack(
+        lambda i: stack.put(stack.keys.trackers, _frame(stack, h.source, h.run_id, 2**62 + i, 0.0))
+    )
+    assert moved < MOVED_RAD
+    d = stack.fresh_diag("ik")
+    assert d.counters["dropped_seq_jump"] - before > 100
+    assert d.counters.get("dropped_out_of_order", 0) < 10, "the operator's own frames were refused"
+
+
+def test_a_spoofed_joint_state_is_refused_by_the_ik(stack: Stack) -> None:
+    legit = stack.legit(stack.watch.states)
+    before = stack.fresh_diag("ik").counters
+    q = _target(stack)
+
+    def send(i: int) -> None:
+        t = now_ns()
+        stack.put(
+            stack.keys.joint_state,
+            JointState(
+                header=Header(seq=i, stamp_ns=t, origin_ns=t, source="bridge/evil", run_id=3),
+                names=list(legit.names),  # type: ignore[attr-defined]
+                position_rad=q.tolist(),
+                velocity_rad_s=[0.0] * len(q),
+                mode="following",
+            ),
+        )
+
+    moved = stack.attack(send)
+    assert moved < MOVED_RAD
+    after = stack.fresh_diag("ik").counters
+    assert after["dropped_not_holder"] - before.get("dropped_not_holder", 0) > 100
+    assert after["resyncs"] == before["resyncs"], "the IK followed a spoofed joint state"
+
+
+def test_a_grasp_command_from_another_source_is_refused(stack: Stack) -> None:
+    before = stack.counter("bridge", "grasp_not_commander")
+
+    def send(i: int) -> None:
+        t = now_ns()
+        stack.put(
+            stack.keys.grasp_command,
+            GraspCommand(
+                header=Header(seq=i, stamp_ns=t, origin_ns=t, source="evil/0", run_id=8),
+                grasps=[GraspIntent("left", "power", 1.0), GraspIntent("right", "power", 1.0)],
+            ),
+        )
+
+    stack.attack(send)
+    closures = [g.closure for s in stack.robot_states()[-200:] for g in s.grasps]
+    assert max(closures) < 0.01, "an outside client closed the hands"
+    assert stack.fresh_diag("bridge").counters["grasp_not_commander"] - before > 100
