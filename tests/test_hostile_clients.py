@@ -173,11 +173,16 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
                 interrupt_and_wait(p, 5.0)
 
 
+def _header(source: str, run_id: int, seq: int) -> Header:
+    """A header stamped now, as a client would write it."""
+    t = now_ns()
+    return Header(seq=seq, stamp_ns=t, origin_ns=t, source=source, run_id=run_id)
+
+
 def _command(st: Stack, source: str, run_id: int, seq: int, q: np.ndarray) -> JointCommand:
     legit = st.legit(st.watch.commands)
-    t = now_ns()
     return JointCommand(
-        header=Header(seq=seq, stamp_ns=t, origin_ns=t, source=source, run_id=run_id),
+        header=_header(source, run_id, seq),
         names=list(legit.names),  # type: ignore[attr-defined]
         position_rad=q.tolist(),
         velocity_rad_s=[0.0] * len(q),
@@ -262,7 +267,7 @@ def _frame(st: Stack, source: str, run_id: int, seq: int, dx: float) -> TrackerF
         calibrated=True,
     )
     return TrackerFrame(
-        header=Header(seq=seq, stamp_ns=t, origin_ns=t, source=source, run_id=run_id),
+        header=_header(source, run_id, seq),
         trackers=trackers,
         controllers=list(legit.controllers),  # type: ignore[attr-defined]
         operator=enabled,
@@ -299,20 +304,16 @@ def test_a_spoofed_joint_state_is_refused_by_the_ik(stack: Stack) -> None:
     before = stack.fresh_diag("ik").counters
     q = _target(stack)
 
-    def send(i: int) -> None:
-        t = now_ns()
-        stack.put(
-            stack.keys.joint_state,
-            JointState(
-                header=Header(seq=i, stamp_ns=t, origin_ns=t, source="bridge/evil", run_id=3),
-                names=list(legit.names),  # type: ignore[attr-defined]
-                position_rad=q.tolist(),
-                velocity_rad_s=[0.0] * len(q),
-                mode="following",
-            ),
+    def spoof(i: int) -> JointState:
+        return JointState(
+            header=_header("bridge/evil", 3, i),
+            names=list(legit.names),  # type: ignore[attr-defined]
+            position_rad=q.tolist(),
+            velocity_rad_s=[0.0] * len(q),
+            mode="following",
         )
 
-    moved = stack.attack(send)
+    moved = stack.attack(lambda i: stack.put(stack.keys.joint_state, spoof(i)))
     assert moved < MOVED_RAD
     after = stack.fresh_diag("ik").counters
     assert after["dropped_not_holder"] - before.get("dropped_not_holder", 0) > 100
@@ -322,17 +323,12 @@ def test_a_spoofed_joint_state_is_refused_by_the_ik(stack: Stack) -> None:
 def test_a_grasp_command_from_another_source_is_refused(stack: Stack) -> None:
     before = stack.counter("bridge", "grasp_not_commander")
 
-    def send(i: int) -> None:
-        t = now_ns()
-        stack.put(
-            stack.keys.grasp_command,
-            GraspCommand(
-                header=Header(seq=i, stamp_ns=t, origin_ns=t, source="evil/0", run_id=8),
-                grasps=[GraspIntent("left", "power", 1.0), GraspIntent("right", "power", 1.0)],
-            ),
+    close = [GraspIntent("left", "power", 1.0), GraspIntent("right", "power", 1.0)]
+    stack.attack(
+        lambda i: stack.put(
+            stack.keys.grasp_command, GraspCommand(header=_header("evil/0", 8, i), grasps=close)
         )
-
-    stack.attack(send)
+    )
     closures = [g.closure for s in stack.robot_states()[-200:] for g in s.grasps]
     assert max(closures) < 0.01, "an outside client closed the hands"
     assert stack.fresh_diag("bridge").counters["grasp_not_commander"] - before > 100
