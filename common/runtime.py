@@ -70,59 +70,64 @@ class Received(Generic[M]):
     received_ns: int
 
 
+Run = tuple[str, int]
+"""A publisher run: ``(header.source, header.run_id)``."""
+
+
 class PublisherTracker:
     """Tells a second live publisher of a key from a restarted one, and counts it.
 
     Some keys have exactly one legitimate publisher (``joint_state``: the bridge,
-    ``joint_command``: the IK server). Two runs that keep publishing side by side, i.e. a
-    message from a run that was already seen arrives after another run has published within
-    ``window_ns``, mean a second process publishes on the key (two stacks merged, a stray
-    client). A restarted publisher is not flagged: its old run never sends again. ``extra`` is
-    the number of runs found publishing concurrently with another one (a monotonic counter).
+    ``joint_command``: the IK server). Two runs that keep publishing side by side, i.e. each
+    publishes after the other's first message, mean a second process publishes on the key (two
+    stacks merged, a stray client). A restarted publisher is not flagged: its old run stopped
+    before the new one began. ``extra`` counts the runs found publishing alongside another one,
+    beyond the first (monotonic). Runs silent for ``window_ns`` are forgotten, and at most
+    ``max_runs`` are remembered, so a flood of made-up runs costs O(1) per message and bounded
+    memory.
     """
 
-    def __init__(self, key: str, window_ns: int = 1_000_000_000) -> None:
+    def __init__(
+        self, key: str, window_ns: int = 1_000_000_000, max_runs: int = MAX_RUNS_KEPT
+    ) -> None:
         self.key = key
         self.window_ns = window_ns
-        self._first_ns: dict[tuple[str, int], int] = {}  # run -> its first message [ns]
-        self._last_ns: dict[tuple[str, int], int] = {}  # run -> its latest message [ns]
-        self._flagged: set[tuple[str, int]] = set()
+        self.max_runs = max_runs
+        self._first_ns: dict[Run, int] = {}  # run -> its first message [ns]
+        self._last_ns: OrderedDict[Run, int] = OrderedDict()  # run -> latest [ns], oldest first
+        self._flagged: set[Run] = set()
         self.extra = 0  # runs seen publishing alongside another, beyond the first [count]
 
-    def seen(self, run: tuple[str, int], t_ns: int) -> None:
-        """Record a message from publisher run ``(source, run_id)`` at ``t_ns`` (under a lock)."""
+    def seen(self, run: Run, t_ns: int) -> None:
+        """Record a message from publisher run ``run`` at ``t_ns`` (under the caller's lock)."""
         self._first_ns.setdefault(run, t_ns)
         self._last_ns[run] = t_ns
+        self._last_ns.move_to_end(run)
+        while self._last_ns:
+            oldest, t = next(iter(self._last_ns.items()))
+            if t_ns - t <= self.window_ns and len(self._last_ns) <= self.max_runs:
+                break
+            del self._last_ns[oldest], self._first_ns[oldest]  # stopped: restarted, or gone
+            self._flagged.discard(oldest)
         if len(self._last_ns) < 2:
             return
-        for r in [r for r, t in self._last_ns.items() if t_ns - t > self.window_ns]:
-            del self._last_ns[r], self._first_ns[r]  # stopped publishing: restarted, or gone
-        # Two runs overlap when each has published after the other's first message; a
-        # restarted publisher's old run stopped before its new run began.
         first = self._first_ns[run]
-        runs = {run} | {
+        others = {
             r
             for r, t in self._last_ns.items()
             if r != run and t > first and t_ns > self._first_ns[r]
         }
-        if len(runs) < 2 or runs <= self._flagged:
+        new = ({run} | others) - self._flagged if others else set()
+        if not new:
             return
-        self._flagged |= runs
-        self.extra = len(self._flagged) - 1
+        self.extra += len(new) - (0 if self._flagged or self.extra else 1)  # the first is legit
+        self._flagged |= new
         log.warning(
             "%s has %d publishers at once (%s); only one process should publish it",
             self.key,
-            len(runs),
-            ", ".join(f"{src} run {rid}" for src, rid in sorted(runs)),
+            len(others) + 1,
+            ", ".join(f"{src} run {rid}" for src, rid in sorted({run} | others)),
         )
-
-    def active(self, t_ns: int) -> int:
-        """Runs that published within the window before ``t_ns``."""
-        return sum(t_ns - t <= self.window_ns for t in self._last_ns.values())
-
-
-Run = tuple[str, int]
-"""A publisher run: ``(header.source, header.run_id)``."""
 
 
 class Lease:
@@ -145,6 +150,7 @@ class Lease:
         self.holder: Run | None = None
         self._holder_ns = 0  # when the holder's latest accepted message arrived [ns]
         self.refused: Run | None = None
+        self._warned_ns = -(2**62)  # when a refusal was last logged [ns]
         self.takeovers = 0  # times the lease changed hands after expiring [count]
 
     def admits(self, run: Run, t_ns: int) -> bool:
@@ -157,7 +163,8 @@ class Lease:
                 log.info("%s: %s run %d takes over from silent %s", self.key, *run, self.holder)
             self.holder, self._holder_ns = run, t_ns
             return True
-        if run != self.refused:
+        if run != self.refused and t_ns - self._warned_ns > 1_000_000_000:  # <= 1 line/s
+            self._warned_ns = t_ns
             log.warning(
                 "%s: refusing %s run %d: %s run %d holds the lease", self.key, *run, *self.holder
             )

@@ -12,7 +12,13 @@ from netutil import loopback_router, peer_config
 
 from astro_teleop.common.keys import Keys
 from astro_teleop.common.messages import DropCounter, JointState, SequenceCounter
-from astro_teleop.common.runtime import SECOND_PUBLISHER, Inbox, Publisher, PublisherTracker
+from astro_teleop.common.runtime import (
+    MAX_RUNS_KEPT,
+    SECOND_PUBLISHER,
+    Inbox,
+    Publisher,
+    PublisherTracker,
+)
 from astro_teleop.common.zenoh_session import open_session
 
 MS = 1_000_000  # [ns]
@@ -87,3 +93,11 @@ def test_inbox_counts_a_second_publisher_over_zenoh() -> None:
         sub.undeclare()
     assert inbox.counters() == {counter: 1}
     assert Inbox(JointState, DropCounter()).counters() == {}, "only exclusive inboxes count"
+
+
+def test_a_flood_of_made_up_runs_costs_bounded_memory() -> None:
+    tracker = PublisherTracker("joint_state")
+    for i in range(20_000):  # 20 000 runs in 20 ms
+        tracker.seen(("evil/0", i), i * 1000)
+    assert len(tracker._last_ns) <= MAX_RUNS_KEPT and len(tracker._first_ns) <= MAX_RUNS_KEPT
+    assert len(tracker._flagged) <= MAX_RUNS_KEPT
