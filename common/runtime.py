@@ -130,23 +130,51 @@ class PublisherTracker:
         )
 
 
+class LivelinessWatch:
+    """Which services' liveliness tokens (``<root>/alive/<service>``) exist now.
+
+    Use ``on_sample`` as the callback of a liveliness subscriber on ``keys.all_alive`` (with
+    ``history=True``). Tokens of several processes on one key are counted.
+    """
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._tokens: dict[str, int] = {}
+
+    def on_sample(self, sample: zenoh.Sample) -> None:
+        service = str(sample.key_expr).rsplit("/", 1)[-1]
+        with self._lock:
+            n = self._tokens.get(service, 0)
+            self._tokens[service] = n + 1 if sample.kind == zenoh.SampleKind.PUT else max(0, n - 1)
+
+    def alive(self, source: str) -> bool:
+        """Does the service of publisher ``source`` (``<service>/<instance>``) hold a token?"""
+        with self._lock:
+            return self._tokens.get(source.split("/", 1)[0], 0) > 0
+
+
 class Lease:
     """Exactly one publisher run may drive a key at a time: the holder.
 
-    The first run heard while nobody holds the lease takes it. The holder keeps it as long as
-    its messages keep being accepted; once none has been for ``expiry_ns`` (the consumer's own
-    staleness rule: the bridge's watchdog, the IK's tracker timeout) the lease is free and the
-    next run heard takes it. So a restarted publisher (same source, new run_id) takes over only
-    after its old run has gone quiet, and no other process can drive the key while the holder
-    is live. Refused messages are the caller's to count; the last refused run is kept to be
-    named in diagnostics.
+    The first run heard while nobody holds the lease takes it. The holder loses it only when
+    none of its messages has been accepted for ``expiry_ns`` (the consumer's own staleness
+    rule: the bridge's watchdog, the IK's tracker timeout) **and**, when ``holder_alive`` is
+    given, its service's liveliness token is gone: a holder that stalls (a busy machine, a
+    frozen process) keeps the lease, and a process that died (its token vanishes within ms)
+    or stopped frees it. The next run heard then takes it, so a restarted publisher (same
+    source, new run_id) takes over only after its old run is gone, and no other process can
+    drive the key while the holder lives. Refused messages are the caller's to count; the last
+    refused run is kept to be named in diagnostics.
     """
 
-    def __init__(self, key: str, expiry_ns: int) -> None:
+    def __init__(
+        self, key: str, expiry_ns: int, holder_alive: Callable[[str], bool] | None = None
+    ) -> None:
         if expiry_ns <= 0:
             raise ValueError(f"lease expiry must be > 0 ns, got {expiry_ns}")
         self.key = key
         self.expiry_ns = expiry_ns
+        self.holder_alive = holder_alive
         self.holder: Run | None = None
         self._holder_ns = 0  # when the holder's latest accepted message arrived [ns]
         self.refused: Run | None = None
@@ -157,7 +185,10 @@ class Lease:
         """May a message from ``run``, arriving at ``t_ns``, be considered? (under a lock)"""
         if run == self.holder:
             return True
-        if self.holder is None or t_ns - self._holder_ns > self.expiry_ns:
+        if self.holder is None or (
+            t_ns - self._holder_ns > self.expiry_ns
+            and not (self.holder_alive is not None and self.holder_alive(self.holder[0]))
+        ):
             if self.holder is not None:
                 self.takeovers += 1
                 log.info("%s: %s run %d takes over from silent %s", self.key, *run, self.holder)
@@ -195,7 +226,8 @@ class Inbox(Generic[M]):
     With ``exclusive`` (a key only one process may publish), ``publishers`` tells a second
     concurrent publisher from a restart and :meth:`counters` reports it. With
     ``lease_expiry_ns`` only the :class:`Lease` holder's messages are accepted; the others are
-    dropped as ``not_holder`` (``exclusive`` is implied).
+    dropped as ``not_holder`` (``exclusive`` is implied); ``holder_alive`` (a
+    :class:`LivelinessWatch`'s ``alive``) keeps the lease with a stalled but living holder.
 
     Sequence numbers cannot be weaponised: a forward jump of more than ``max_seq_jump`` within
     a run is dropped as ``seq_jump`` and not adopted, so one forged message cannot make the
@@ -210,13 +242,16 @@ class Inbox(Generic[M]):
         on_message: Callable[[Received[M]], None] | None = None,
         exclusive: bool = False,
         lease_expiry_ns: int | None = None,
+        holder_alive: Callable[[str], bool] | None = None,
         max_seq_jump: int = MAX_SEQ_JUMP,
     ) -> None:
         self.msg_type = msg_type
         tag = getattr(msg_type, "TYPE", "message")
         exclusive = exclusive or lease_expiry_ns is not None
         self.publishers = PublisherTracker(tag) if exclusive else None
-        self.lease = Lease(tag, lease_expiry_ns) if lease_expiry_ns is not None else None
+        self.lease = (
+            Lease(tag, lease_expiry_ns, holder_alive) if lease_expiry_ns is not None else None
+        )
         self.max_seq_jump = max_seq_jump
         self.drops = drops
         self.validate = validate

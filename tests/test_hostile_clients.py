@@ -9,6 +9,9 @@ its reason. Rows of issue 8's table; the schema and timestamp rows are not cover
 
 from __future__ import annotations
 
+import os
+import signal
+import subprocess
 import threading
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -74,6 +77,7 @@ class Stack:
     session: object
     watch: Watch
     keys: Keys
+    procs: dict[str, subprocess.Popen[str]]
 
     def put(self, key: str, msg: object) -> None:
         self.session.put(key, encode(msg))  # type: ignore[attr-defined]
@@ -165,7 +169,7 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
                     60.0,
                 )
                 assert ready, "the legit chain did not come up"
-                yield Stack(session, watch, keys)
+                yield Stack(session, watch, keys, procs)
                 for s in subs:
                     s.undeclare()
         finally:
@@ -219,6 +223,26 @@ def test_a_joint_command_claiming_the_ik_with_a_new_run_is_refused(stack: Stack)
     )
     assert moved < MOVED_RAD
     assert stack.fresh_diag("bridge").counters["command_not_commander"] - before > 100
+
+
+def test_a_stalled_ik_keeps_its_lease_against_a_restart_claim(stack: Stack) -> None:
+    """The IK freezes (SIGSTOP) longer than the watchdog while an impostor claims to be its
+    restart: the frozen process's liveliness token still stands, so the lease holds."""
+    legit = stack.legit(stack.watch.commands)
+    source = legit.header.source  # type: ignore[attr-defined]
+    q = _target(stack)
+    ik = stack.procs["ik"]
+    os.killpg(ik.pid, signal.SIGSTOP)
+    try:
+        moved = stack.attack(
+            lambda i: stack.put(stack.keys.joint_command, _command(stack, source, 4242, i, q))
+        )
+    finally:
+        os.killpg(ik.pid, signal.SIGCONT)
+    assert moved < MOVED_RAD, f"the impostor moved the robot by {moved:.3f} rad"
+    d = stack.fresh_diag("bridge")
+    assert "refused ik/0 run 4242" in d.status or d.counters["command_not_commander"] > 100
+    assert stack.watch.wait(lambda: stack.watch.states[-1].mode == "following"), "IK not back"
 
 
 @pytest.mark.parametrize("jump", [10**6, 2**62])

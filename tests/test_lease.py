@@ -108,3 +108,21 @@ def test_without_a_lease_a_restart_is_accepted_at_once() -> None:
     box.receive(command(IK, 5), 0)
     assert box.receive(command(IK_RESTARTED, 0), 1 * MS) is not None
     assert box.source_restarts == 1 and box.lease is None
+
+
+def test_a_stalled_holder_whose_process_lives_keeps_the_lease() -> None:
+    alive = {"ik": True}
+    drops = DropCounter()
+    box: Inbox[JointCommand] = Inbox(
+        JointCommand,
+        drops,
+        lease_expiry_ns=EXPIRY_NS,
+        holder_alive=lambda s: alive[s.split("/")[0]],
+    )
+    box.receive(command(IK, 0), 0)
+    # The IK stalls for 10 expiries (a busy machine, SIGSTOP): its token is still there.
+    assert box.receive(command(IK_RESTARTED, 0, q=1.0), 10 * EXPIRY_NS) is None
+    assert box.receive(command(IK, 1), 10 * EXPIRY_NS + MS) is not None, "the holder resumes"
+    alive["ik"] = False  # the process died: its token vanished
+    assert box.receive(command(IK_RESTARTED, 1), 12 * EXPIRY_NS) is not None
+    assert box.lease.holder == IK_RESTARTED

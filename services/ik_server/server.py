@@ -35,7 +35,7 @@ from astro_teleop.common.messages import (
     now_ns,
 )
 from astro_teleop.common.robot_model import RobotModel
-from astro_teleop.common.runtime import Inbox, LatencyStats, Publisher, RateLoop
+from astro_teleop.common.runtime import Inbox, LatencyStats, LivelinessWatch, Publisher, RateLoop
 from astro_teleop.services.ik_server.config import IkServerConfig
 from astro_teleop.services.ik_server.ik import TeleopIk
 from astro_teleop.services.ik_server.targets import TargetShaper, TaskBinding, se3_to_pose
@@ -105,17 +105,20 @@ class IkServer:
         names = list(robot.joint_names)
         # One operator (the tracker publisher run being followed) and one robot (the bridge run
         # it commands), each by lease: held until silent for the matching staleness timeout.
+        self.alive = LivelinessWatch()
         self.trackers: Inbox[TrackerFrame] = Inbox(
             TrackerFrame,
             self.drops,
             self._check_frame,
             lease_expiry_ns=int(config.tracker_timeout_ms * 1e6),
+            holder_alive=self.alive.alive,
         )
         self.joint_state: Inbox[JointState] = Inbox(
             JointState,
             self.drops,
             lambda m: _check_names(m.names, names),
             lease_expiry_ns=int(config.joint_state_timeout_ms * 1e6),
+            holder_alive=self.alive.alive,
         )
         self.latency = LatencyStats()
         self.counters = IkServerCounters()
@@ -140,6 +143,9 @@ class IkServer:
         subs = [
             session.declare_subscriber(k.trackers, self.trackers.on_sample),
             session.declare_subscriber(k.joint_state, self.joint_state.on_sample),
+            session.liveliness().declare_subscriber(
+                k.all_alive, self.alive.on_sample, history=True
+            ),
         ]
         pub_cmd = Publisher(session, k.joint_command)
         pub_grasp = Publisher(session, k.grasp_command)

@@ -35,7 +35,14 @@ from astro_teleop.common.messages import (
     SequenceCounter,
     now_ns,
 )
-from astro_teleop.common.runtime import Inbox, LatencyStats, Publisher, RateLoop, Received
+from astro_teleop.common.runtime import (
+    Inbox,
+    LatencyStats,
+    LivelinessWatch,
+    Publisher,
+    RateLoop,
+    Received,
+)
 from astro_teleop.common.zenoh_session import open_session
 from astro_teleop.services.robot_bridge.config import BridgeConfig
 from astro_teleop.services.robot_bridge.drivers import (
@@ -90,18 +97,22 @@ class RobotBridge:
         self.grasp_drops = RejectionCounter()
         # One commander: the IK run whose commands are being followed holds the lease until it
         # has been silent for the watchdog time; anyone else is refused and counted.
+        # A stalled commander whose process lives keeps the lease (its liveliness token).
         lease_ns = int(config.watchdog_timeout_ms * 1e6)
+        self.alive = LivelinessWatch()
         self.commands: Inbox[JointCommand] = Inbox(
             JointCommand,
             self.command_drops,
             validate=self.validator.joint_command,
             lease_expiry_ns=lease_ns,
+            holder_alive=self.alive.alive,
         )
         self.grasp_commands: Inbox[GraspCommand] = Inbox(
             GraspCommand,
             self.grasp_drops,
             validate=self._grasp_from_commander,
             lease_expiry_ns=lease_ns,
+            holder_alive=self.alive.alive,
         )
         self.watchdog = Watchdog(config.watchdog_timeout_ms)
         period_s = 1.0 / config.rate_hz
@@ -153,6 +164,9 @@ class RobotBridge:
         subs = [
             session.declare_subscriber(keys.joint_command, self.commands.on_sample),
             session.declare_subscriber(keys.grasp_command, self.grasp_commands.on_sample),
+            session.liveliness().declare_subscriber(
+                keys.all_alive, self.alive.on_sample, history=True
+            ),
         ]
         token = session.liveliness().declare_token(keys.alive(SERVICE))
         state_pub = Publisher(session, keys.joint_state)
