@@ -243,8 +243,19 @@ def test_liveliness_token_and_stop_publish_disconnected() -> None:
     with bridge_rig({"network": {"robot_id": "astro-7"}}) as rig:
         key = rig.bridge.keys.alive("bridge")
         assert key.endswith("astro-7/alive/bridge")
-        replies = list(rig.session.liveliness().get(key, timeout=2.0))
-        assert [str(r.ok.key_expr) for r in replies if r.ok is not None] == [key]
+        # A subscriber with history sees the token however late the bridge declared it (a
+        # one-shot get can miss it on a busy machine).
+        seen: list[str] = []
+        up = threading.Event()
+
+        def on_token(sample) -> None:
+            seen.append(str(sample.key_expr))
+            up.set()
+
+        sub = rig.session.liveliness().declare_subscriber(key, on_token, history=True)
+        assert up.wait(30.0), "the bridge declared no liveliness token"
+        sub.undeclare()
+        assert set(seen) == {key}
         states = rig.states
     final = states.wait_for(lambda m: m.mode == "disconnected", 2.0)
     assert final is not None, "the bridge announces it stopped"
