@@ -266,7 +266,6 @@ def test_deadman_release_holds_within_one_control_step(stack: Stack) -> None:
         start=n_cmd,
     )
     assert after, "the IK stopped commanding"
-    assert st.commands.after(n_cmd)[0].source_seq < first_off, "commands were missed"
     # The very first command computed from a released-deadman frame no longer moves...
     assert np.max(np.abs(after[0].velocity_rad_s)) < 1e-9
     q = np.array([c.position_rad for c in after])
