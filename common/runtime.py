@@ -322,6 +322,11 @@ class Inbox(Generic[M]):
         with self._lock:
             return self._latest
 
+    def lease_status(self) -> str:
+        """Who holds this inbox's lease (and whom it last refused), for status lines."""
+        with self._lock:
+            return self.lease.describe() if self.lease is not None else "no lease"
+
     def counters(self) -> dict[str, int]:
         """Diagnostics counters of this inbox beyond its drops (``second_publisher_<type>``)."""
         if self.publishers is None:

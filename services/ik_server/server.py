@@ -337,7 +337,9 @@ class IkServer:
                 f"tracking {len(self.shaper.targets)} tasks" if self.shaper.targets else "holding"
             )
         )
-        leases = [f"{name}: {inbox.lease.describe()}" for name, inbox in self._leased()]
+        leases = (
+            f"operator: {self.trackers.lease_status()}, robot: {self.joint_state.lease_status()}"
+        )
         return Diagnostics(
             header=seq.next(),
             service="ik",
@@ -345,15 +347,8 @@ class IkServer:
             latencies=self.latency.summary(),
             counters=counters,
             values=values,
-            status=f"{status}; " + ", ".join(leases),
+            status=f"{status}; {leases}",
         )
-
-    def _leased(self) -> list[tuple[str, Inbox]]:  # type: ignore[type-arg]
-        return [
-            (name, inbox)
-            for name, inbox in (("operator", self.trackers), ("robot", self.joint_state))
-            if inbox.lease is not None
-        ]
 
 
 def _check_names(names: list[str], expected: list[str]) -> None:

@@ -399,7 +399,7 @@ class RobotBridge:
         if self.mode == "fault":
             return f"fault: {self._fault}"
         if self.mode == "following":
-            return f"following {self._commander()} ({self.driver.name})"
+            return f"following {self.commands.lease_status()} ({self.driver.name})"
         if self.mode == "disconnected":
             return "disconnected"
         why = (
@@ -408,7 +408,7 @@ class RobotBridge:
             else (f"watchdog: no valid command for {self.config.watchdog_timeout_ms:.0f} ms")
         )
         rejected = self.command_drops.last_error
-        return f"holding ({why}); commander {self._commander()}" + (
+        return f"holding ({why}); commander {self.commands.lease_status()}" + (
             f"; last rejected command: {rejected}" if rejected else ""
         )
 
@@ -423,7 +423,3 @@ class RobotBridge:
                 f"{cmd.header.source} is not the commander ({holder[0] if holder else 'none'})",
             )
         self.validator.grasp_command(cmd)
-
-    def _commander(self) -> str:
-        lease = self.commands.lease
-        return lease.describe() if lease is not None else "-"
