@@ -42,17 +42,31 @@ SCHEMA_VERSION = 1
 MAX_MESSAGE_BYTES = 1 << 20
 """Larger payloads are rejected before decoding [bytes]."""
 
+QUATERNION_NORM_TOLERANCE = 1e-3
+"""Quaternions with ``abs(norm - 1)`` above this are rejected, never normalised [1]."""
+
 TrackerName = Literal["head", "left", "right", "waist"]
 Side = Literal["left", "right"]
+JointSetName = Literal["left_arm", "right_arm", "head", "torso"]
+"""The joint sets an operator engages (clutches in); which joints each holds is the robot's."""
 BridgeMode = Literal["following", "holding", "disconnected", "fault"]
+FrameName = Literal["robot_base"]
 
 
 class MessageError(ValueError):
-    """A payload that is not a valid astro-teleop message; ``field`` names the offending path."""
+    """A payload that is not a valid astro-teleop message.
 
-    def __init__(self, field_path: str, reason: str) -> None:
+    Attributes:
+        field: the offending path (``trackers[0].pose.orientation_xyzw``).
+        reason: what is wrong, for logs.
+        code: the rejection reason as a counter name (``missing_field``, ``quaternion_not_unit``,
+            ...): receivers count every rejection under it.
+    """
+
+    def __init__(self, field_path: str, reason: str, code: str = "invalid") -> None:
         self.field = field_path
         self.reason = reason
+        self.code = code
         super().__init__(f"{field_path}: {reason}" if field_path else reason)
 
 
@@ -92,6 +106,16 @@ class Pose:
     orientation_xyzw: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0, 1.0])
 
     _lengths: ClassVar[dict[str, int]] = {"position_m": 3, "orientation_xyzw": 4}
+
+    def _check_wire(self, path: str) -> None:
+        """A decoded pose's quaternion is unit within :data:`QUATERNION_NORM_TOLERANCE`."""
+        x, y, z, w = self.orientation_xyzw
+        norm = math.sqrt(x * x + y * y + z * z + w * w)
+        where = f"{path}.orientation_xyzw".lstrip(".")
+        if norm < 0.5:
+            raise MessageError(where, "zero quaternion", "quaternion_zero")
+        if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
+            raise MessageError(where, f"norm {norm:.6g} is not 1", "quaternion_not_unit")
 
 
 @dataclass
@@ -157,7 +181,7 @@ class OperatorState:
     """
 
     enabled: bool = False
-    engaged_sets: list[str] = field(default_factory=list)
+    engaged_sets: list[JointSetName] = field(default_factory=list)
     grasps: list[GraspIntent] = field(default_factory=list)
     hand_lock: bool = False
     calibrated: bool = False
@@ -179,7 +203,7 @@ class TrackerFrame:
     trackers: list[TrackerPose]
     controllers: list[ControllerInput] = field(default_factory=list)
     operator: OperatorState = field(default_factory=OperatorState)
-    frame: str = "robot_base"
+    frame: FrameName = "robot_base"
 
 
 @dataclass
@@ -341,22 +365,18 @@ MESSAGE_TYPES: dict[str, type] = {
 
 # --------------------------------------------------------------------------- codec
 
-_SPECS: dict[type, tuple[tuple[str, Any, bool], ...]] = {}
+_SPECS: dict[type, tuple[tuple[str, Any], ...]] = {}
 
 
-def _spec(cls: type) -> tuple[tuple[str, Any, bool], ...]:
-    """(field name, type hint, required) of each field of ``cls``, computed once."""
+def _spec(cls: type) -> tuple[tuple[str, Any], ...]:
+    """(field name, type hint) of each field of ``cls``, computed once.
+
+    Every field is required on the wire, also those with a default in Python: a sender that
+    leaves one out is not speaking this schema."""
     spec = _SPECS.get(cls)
     if spec is None:
         hints = get_type_hints(cls)
-        spec = tuple(
-            (
-                f.name,
-                hints[f.name],
-                f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING,
-            )
-            for f in dataclasses.fields(cls)
-        )
+        spec = tuple((f.name, hints[f.name]) for f in dataclasses.fields(cls))
         _SPECS[cls] = spec
     return spec
 
@@ -398,10 +418,10 @@ def _float_list(value: list[Any], path: str) -> list[float]:
     for i, v in enumerate(value):
         t = type(v)
         if t is not float and t is not int:
-            raise MessageError(f"{path}[{i}]", f"expected a number, got {t.__name__}")
+            raise MessageError(f"{path}[{i}]", f"expected a number, got {t.__name__}", "wrong_type")
         f = float(v)
         if f - f != 0.0:  # inf - inf and nan - nan are nan
-            raise MessageError(f"{path}[{i}]", f"non-finite number {f}")
+            raise MessageError(f"{path}[{i}]", f"non-finite number {f}", "non_finite")
         out.append(f)
     return out
 
@@ -409,27 +429,32 @@ def _float_list(value: list[Any], path: str) -> list[float]:
 def _check(value: Any, hint: Any, path: str) -> Any:
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, int | float):
-            raise MessageError(path, f"expected a number, got {type(value).__name__}")
+            raise MessageError(path, f"expected a number, got {type(value).__name__}", "wrong_type")
         value = float(value)
         if not math.isfinite(value):
-            raise MessageError(path, f"non-finite number {value}")
+            raise MessageError(path, f"non-finite number {value}", "non_finite")
         return value
     if hint is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise MessageError(path, f"expected an integer, got {type(value).__name__}")
+        if type(value) is not int:
+            raise MessageError(
+                path, f"expected an integer, got {type(value).__name__}", "wrong_type"
+            )
         return value
     if hint is bool:
         if not isinstance(value, bool):
-            raise MessageError(path, f"expected a boolean, got {type(value).__name__}")
+            raise MessageError(
+                path, f"expected a boolean, got {type(value).__name__}", "wrong_type"
+            )
         return value
     if hint is str:
         if not isinstance(value, str):
-            raise MessageError(path, f"expected a string, got {type(value).__name__}")
+            raise MessageError(path, f"expected a string, got {type(value).__name__}", "wrong_type")
         return value
     origin = get_origin(hint)
     if origin is Literal:
-        if value not in get_args(hint):
-            raise MessageError(path, f"{value!r} not one of {list(get_args(hint))}")
+        choices = get_args(hint)
+        if type(value) is not str or value not in choices:
+            raise MessageError(path, f"{value!r} not one of {list(choices)}", "unknown_value")
         return value
     if origin in (typing.Union, types.UnionType):
         for arg in get_args(hint):
@@ -437,14 +462,14 @@ def _check(value: Any, hint: Any, path: str) -> Any:
                 return _check(value, arg, path)
             except MessageError:
                 continue
-        raise MessageError(path, f"unexpected value {value!r}")
+        raise MessageError(path, f"unexpected value {value!r}", "wrong_type")
     if dataclasses.is_dataclass(hint):
         if not isinstance(value, dict):
-            raise MessageError(path, f"expected a map, got {type(value).__name__}")
+            raise MessageError(path, f"expected a map, got {type(value).__name__}", "wrong_type")
         return _from_wire(hint, value, path)
     if origin is list:
         if not isinstance(value, list):
-            raise MessageError(path, f"expected an array, got {type(value).__name__}")
+            raise MessageError(path, f"expected an array, got {type(value).__name__}", "wrong_type")
         (item,) = get_args(hint)
         if item is float:
             return _float_list(value, path)
@@ -453,12 +478,12 @@ def _check(value: Any, hint: Any, path: str) -> Any:
         return [_check(v, item, f"{path}[{i}]") for i, v in enumerate(value)]
     if origin is dict:
         if not isinstance(value, dict):
-            raise MessageError(path, f"expected a map, got {type(value).__name__}")
+            raise MessageError(path, f"expected a map, got {type(value).__name__}", "wrong_type")
         _, val_hint = get_args(hint)
         out = {}
         for k, v in value.items():
             if not isinstance(k, str):
-                raise MessageError(path, f"map key {k!r} is not a string")
+                raise MessageError(path, f"map key {k!r} is not a string", "wrong_type")
             out[k] = _check(v, val_hint, f"{path}.{k}")
         return out
     raise MessageError(path, f"unsupported field type {hint!r}")  # pragma: no cover
@@ -468,21 +493,24 @@ def _from_wire(cls: type, data: Mapping[str, Any], path: str) -> Any:
     spec = _spec(cls)
     if len(data) > len(spec) or any(k not in cls.__dataclass_fields__ for k in data):
         unknown = [k for k in data if k not in cls.__dataclass_fields__]
-        raise MessageError(f"{path}.{unknown[0]}".lstrip("."), "unknown field")
+        raise MessageError(f"{path}.{unknown[0]}".lstrip("."), "unknown field", "unknown_field")
     kwargs = {}
-    for name, hint, required in spec:
-        if name in data:
-            kwargs[name] = _check(data[name], hint, f"{path}.{name}" if path else name)
-        elif required:
-            raise MessageError(f"{path}.{name}".lstrip("."), "missing field")
+    for name, hint in spec:
+        if name not in data:
+            raise MessageError(f"{path}.{name}".lstrip("."), "missing field", "missing_field")
+        kwargs[name] = _check(data[name], hint, f"{path}.{name}" if path else name)
     for name, n in getattr(cls, "_lengths", {}).items():
-        if name in kwargs and len(kwargs[name]) != n:
-            raise MessageError(f"{path}.{name}".lstrip("."), f"expected {n} items")
+        if len(kwargs[name]) != n:
+            raise MessageError(f"{path}.{name}".lstrip("."), f"expected {n} items", "wrong_length")
     same = getattr(cls, "_same_length", ())
-    lengths = {name: len(kwargs[name]) for name in same if name in kwargs}
+    lengths = {name: len(kwargs[name]) for name in same}
     if len(set(lengths.values())) > 1:
-        raise MessageError(path or cls.TYPE, f"array lengths differ: {lengths}")
-    return cls(**kwargs)
+        raise MessageError(path or cls.TYPE, f"array lengths differ: {lengths}", "wrong_length")
+    obj = cls(**kwargs)
+    check = getattr(obj, "_check_wire", None)
+    if check is not None:
+        check(path)
+    return obj
 
 
 def decode(payload: bytes | bytearray | memoryview, expected: type | None = None) -> Any:
@@ -493,22 +521,28 @@ def decode(payload: bytes | bytearray | memoryview, expected: type | None = None
         expected: if given, the message must be of this class.
     """
     if len(payload) > MAX_MESSAGE_BYTES:
-        raise MessageError("", f"payload of {len(payload)} bytes exceeds {MAX_MESSAGE_BYTES}")
+        raise MessageError(
+            "", f"payload of {len(payload)} bytes exceeds {MAX_MESSAGE_BYTES}", "too_large"
+        )
     try:
         data = msgpack.unpackb(bytes(payload), raw=False, strict_map_key=True)
     except Exception as exc:  # msgpack raises several unrelated exception types
-        raise MessageError("", f"not msgpack: {exc}") from None
+        raise MessageError("", f"not msgpack: {exc}", "not_msgpack") from None
     if not isinstance(data, dict):
-        raise MessageError("", f"expected a msgpack map, got {type(data).__name__}")
+        raise MessageError("", f"expected a msgpack map, got {type(data).__name__}", "not_a_map")
     tag = data.pop("type", None)
     schema = data.pop("schema", None)
     cls = MESSAGE_TYPES.get(tag) if isinstance(tag, str) else None
     if cls is None:
-        raise MessageError("type", f"unknown message type {tag!r}; known: {sorted(MESSAGE_TYPES)}")
-    if schema != SCHEMA_VERSION:
-        raise MessageError("schema", f"schema {schema!r} is not the supported {SCHEMA_VERSION}")
+        raise MessageError(
+            "type", f"unknown message type {tag!r}; known: {sorted(MESSAGE_TYPES)}", "unknown_type"
+        )
+    if type(schema) is not int or schema != SCHEMA_VERSION:
+        raise MessageError(
+            "schema", f"schema {schema!r} is not the integer {SCHEMA_VERSION}", "wrong_schema"
+        )
     if expected is not None and cls is not expected:
-        raise MessageError("type", f"expected {expected.TYPE!r}, got {tag!r}")
+        raise MessageError("type", f"expected {expected.TYPE!r}, got {tag!r}", "wrong_message_type")
     return _from_wire(cls, data, "")
 
 
@@ -518,11 +552,15 @@ class DropCounter:
     def __init__(self) -> None:
         self._lock = threading.Lock()
         self.counts: dict[str, int] = {}
+        self.codes: dict[str, int] = {}
+        """Rejections by :attr:`MessageError.code` (finer than ``counts``)."""
         self.last_error: str = ""
 
     def drop(self, reason: str, error: Exception | str = "") -> None:
         with self._lock:
             self.counts[reason] = self.counts.get(reason, 0) + 1
+            if isinstance(error, MessageError):
+                self.codes[error.code] = self.codes.get(error.code, 0) + 1
             if error:
                 self.last_error = str(error)
 
@@ -530,6 +568,13 @@ class DropCounter:
     def total(self) -> int:
         with self._lock:
             return sum(self.counts.values())
+
+    def counters(self) -> dict[str, int]:
+        """Diagnostics counters: ``dropped_<reason>`` and ``rejected_<code>`` for each error."""
+        with self._lock:
+            out = {f"dropped_{k}": v for k, v in self.counts.items()}
+            out.update({f"rejected_{k}": v for k, v in self.codes.items()})
+            return out
 
 
 class SequenceCounter:

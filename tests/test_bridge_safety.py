@@ -4,12 +4,16 @@ end to end)."""
 from __future__ import annotations
 
 import re
+import time
 
 import numpy as np
 import pytest
 from helpers_bridge import astro_spec, joint_command
 
-from astro_teleop.common.messages import GraspCommand, GraspIntent, Header, now_ns
+from astro_teleop.common.config import from_mapping
+from astro_teleop.common.messages import GraspCommand, GraspIntent, Header, encode, now_ns
+from astro_teleop.services.robot_bridge.bridge import RobotBridge
+from astro_teleop.services.robot_bridge.config import BridgeConfig
 from astro_teleop.services.robot_bridge.safety import (
     CommandRejectedError,
     CommandValidator,
@@ -132,3 +136,27 @@ def test_watchdog_trips_after_timeout_and_resumes_only_on_a_newer_command() -> N
     assert w.update(t0 + 150 * MS, t0 + 151 * MS)
     assert not w.update(t0 + 150 * MS, t0 + 260 * MS)
     assert w.trips == 2
+
+
+def test_a_command_too_old_when_applied_is_not_executed() -> None:
+    """The age limit holds at application: a command valid on arrival (40 ms old) that waited
+    past 50 ms is not executed; the bridge holds and counts it, once."""
+    bridge = RobotBridge(from_mapping(BridgeConfig, {}), SPEC)
+    with bridge.driver:
+        bridge.step(0.002)
+        q = np.clip(SPEC.q_neutral + 0.2, SPEC.q_lower, SPEC.q_upper)
+        for seq in range(100):  # retried only if this machine took > 10 ms to take it in
+            t = now_ns()
+            cmd = joint_command(SPEC, q, seq, stamp_ns=t - 40 * MS)
+            if bridge.commands.receive(encode(cmd), now_ns()) is not None:
+                break
+        bridge.step(0.002, now_ns())
+        fresh = bridge.joint_state()
+        assert fresh is not None and fresh.mode == "following"
+        while now_ns() - cmd.header.stamp_ns <= 55 * MS:
+            time.sleep(max((cmd.header.stamp_ns + 55 * MS - now_ns()) * 1e-9, 0.001))
+        bridge.step(0.002, now_ns())
+        bridge.step(0.002, now_ns())
+        held = bridge.joint_state()
+        assert held is not None and held.mode == "holding"
+        assert bridge.counter_snapshot()["command_stale_at_apply"] == 1

@@ -80,7 +80,8 @@ def test_follows_commands_within_limits_and_reports_latency() -> None:
 
 
 def test_watchdog_holds_within_timeout_and_brakes_within_limits() -> None:
-    with bridge_rig() as rig:
+    # Commands may be 150 ms old when applied: the watchdog (100 ms) holds first, not the age.
+    with bridge_rig({"max_command_age_ms": 150.0}) as rig:
         spec = rig.spec
         spy = SetpointSpy(rig.bridge)
         j = spec.index["left_shoulder_pitch"]
@@ -162,7 +163,7 @@ def test_stale_out_of_order_and_malformed_commands_do_not_resume_fresh_ones_do()
             lambda m: m.mode == "following" and m.header.stamp_ns > t_resume, 1.0
         )
         states = rig.states.snapshot()
-    delta = {k: after[k] - before[k] for k in after}
+    delta = {k: after[k] - before.get(k, 0) for k in after}
     assert delta["command_stale"] == 1
     assert delta["command_out_of_order"] == 1
     assert delta["command_dropped_malformed"] == 2

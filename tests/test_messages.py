@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import get_args
 
 import msgpack
 import pytest
@@ -21,17 +22,22 @@ header = st.builds(
     origin_ns=st.integers(0, 2**63 - 1),
     source=st.text(max_size=20),
 )
+unit_quaternion = (
+    st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4)
+    .filter(lambda q: math.fsum(v * v for v in q) > 0.01)
+    .map(lambda q: [v / math.sqrt(math.fsum(u * u for u in q)) for v in q])
+)
 pose = st.builds(
     m.Pose,
     position_m=st.lists(finite, min_size=3, max_size=3),
-    orientation_xyzw=st.lists(finite, min_size=4, max_size=4),
+    orientation_xyzw=unit_quaternion,
 )
 side = st.sampled_from(["left", "right"])
 grasp = st.builds(m.GraspIntent, side=side, grasp_type=names, closure=finite)
 operator = st.builds(
     m.OperatorState,
     enabled=st.booleans(),
-    engaged_sets=st.lists(st.sampled_from(["left_arm", "right_arm", "head"])),
+    engaged_sets=st.lists(st.sampled_from(get_args(m.JointSetName))),
     grasps=st.lists(grasp, max_size=2),
     hand_lock=st.booleans(),
     calibrated=st.booleans(),
@@ -147,6 +153,9 @@ def _raw(msg: object) -> dict:
     [
         (lambda d: d.update(type="nope"), "type"),
         (lambda d: d.update(schema=99), "schema"),
+        (lambda d: d.update(schema=1.0), "schema"),
+        (lambda d: d.update(schema=True), "schema"),
+        (lambda d: d.pop("schema"), "schema"),
         (lambda d: d.pop("names"), "names"),
         (lambda d: d.update(extra=1), "extra"),
         (lambda d: d.update(position_rad=[0.1]), "joint_state"),
@@ -215,3 +224,122 @@ def test_sequence_counter_increments_and_stamps() -> None:
     assert b.stamp_ns >= a.stamp_ns > 0
     assert b.origin_ns == 42 and a.origin_ns == a.stamp_ns
     assert a.source == "ik/0"
+
+
+def _frame() -> m.TrackerFrame:
+    return m.TrackerFrame(
+        header=m.Header(seq=1, stamp_ns=5, origin_ns=4, source="gateway/0", run_id=2),
+        trackers=[m.TrackerPose(name="head", pose=m.Pose(), valid=True, sensed_ns=4)],
+        controllers=[m.ControllerInput(side="left")],
+        operator=m.OperatorState(grasps=[m.GraspIntent(side="left")]),
+    )
+
+
+def _paths(data: object, path: str = "") -> list[str]:
+    """Every field path of a wire map (first list item only), depth first."""
+    out = []
+    if isinstance(data, dict):
+        for k, v in data.items():
+            if path == "" and k in ("type", "schema"):
+                continue
+            p = f"{path}.{k}" if path else k
+            out.append(p)
+            if k not in ("buttons", "axes", "counters", "values"):
+                out += _paths(v, p)
+    elif isinstance(data, list) and data and isinstance(data[0], dict):
+        out += _paths(data[0], f"{path}[0]")
+    return out
+
+
+def _pop(data: dict, path: str) -> None:
+    *parents, last = path.replace("[0]", ".0").split(".")
+    node: object = data
+    for part in parents:
+        node = node[int(part)] if part.isdigit() else node[part]  # type: ignore[index]
+    del node[last]  # type: ignore[union-attr]
+
+
+@pytest.mark.parametrize("path", _paths(_raw(_frame())))
+def test_every_field_of_a_tracker_frame_is_required(path: str) -> None:
+    """The documented fields are all required on the wire, also those with Python defaults
+    (``frame``, ``controllers``, ``operator.grasps``, ``trackers[].valid``, ...)."""
+    d = _raw(_frame())
+    _pop(d, path)
+    with pytest.raises(m.MessageError) as err:
+        m.decode(msgpack.packb(d))
+    assert err.value.code == "missing_field"
+    assert err.value.field == path, err.value
+
+
+@pytest.mark.parametrize("cls", sorted(m.MESSAGE_TYPES.values(), key=lambda c: c.TYPE))
+def test_every_field_of_every_message_is_required(cls: type) -> None:
+    for f in dataclasses.fields(cls):
+        d = _raw(m.decode(m.encode(_frame())) if cls is m.TrackerFrame else _minimal(cls))
+        del d[f.name]
+        with pytest.raises(m.MessageError, match="missing field"):
+            m.decode(msgpack.packb(d))
+
+
+def _minimal(cls: type) -> object:
+    kwargs = {"header": m.Header()}
+    if cls is m.Diagnostics:
+        kwargs["service"] = "ik"
+    if cls in (m.JointState, m.JointCommand):
+        kwargs |= {"names": [], "position_rad": [], "velocity_rad_s": []}
+    if cls is m.IkPreview:
+        kwargs |= {"names": [], "position_rad": []}
+    if cls is m.GraspCommand:
+        kwargs["grasps"] = []
+    return cls(**kwargs)
+
+
+@pytest.mark.parametrize(
+    ("mutate", "code"),
+    [
+        (lambda d: d.update(frame="world"), "unknown_value"),
+        (lambda d: d["operator"].update(engaged_sets=["left_leg"]), "unknown_value"),
+        (
+            lambda d: d["trackers"][0]["pose"].update(orientation_xyzw=[1, 1, 1, 1]),
+            "quaternion_not_unit",
+        ),
+        (
+            lambda d: d["trackers"][0]["pose"].update(orientation_xyzw=[0, 0, 0, 1.002]),
+            "quaternion_not_unit",
+        ),
+        (
+            lambda d: d["trackers"][0]["pose"].update(orientation_xyzw=[0, 0, 0, 0]),
+            "quaternion_zero",
+        ),
+        (lambda d: d["trackers"][0].update(valid=1), "wrong_type"),
+        (lambda d: d["header"].update(origin_ns=1.0), "wrong_type"),
+        (lambda d: d.update(schema=1.0), "wrong_schema"),
+        (lambda d: d.pop("frame"), "missing_field"),
+        (lambda d: d.update(extra=1), "unknown_field"),
+    ],
+)
+def test_tracker_frame_rejections_carry_their_reason(mutate, code: str) -> None:
+    d = _raw(_frame())
+    mutate(d)
+    with pytest.raises(m.MessageError) as err:
+        m.decode(msgpack.packb(d))
+    assert err.value.code == code, err.value
+
+
+def test_a_quaternion_within_tolerance_is_kept_as_sent() -> None:
+    d = _raw(_frame())
+    d["trackers"][0]["pose"]["orientation_xyzw"] = [0.0, 0.0, 0.0, 1.0005]
+    assert m.decode(msgpack.packb(d)).trackers[0].pose.orientation_xyzw[3] == 1.0005
+
+
+def test_drop_counter_counts_each_rejection_by_reason() -> None:
+    drops = m.DropCounter()
+    for payload in (b"\xc1", msgpack.packb({"type": "trackers", "schema": True})):
+        try:
+            m.decode(payload)
+        except m.MessageError as exc:
+            drops.drop("malformed_trackers", exc)
+    assert drops.counters() == {
+        "dropped_malformed_trackers": 2,
+        "rejected_not_msgpack": 1,
+        "rejected_wrong_schema": 1,
+    }

@@ -24,6 +24,14 @@ class IkServerConfig(ServiceBase):
         resync_threshold_rad: if the commanded and measured configuration differ by more than
             this on any joint, restart from the measurement; task anchors are kept while the
             robot is following (it only lags) and reset when it held or faulted [rad].
+        reanchor_gap_ms: a loop iteration this much later than the previous one (the process
+            was stalled, the bridge's watchdog may have held the robot) restarts from the
+            measured state and re-anchors the tasks, instead of catching up on the gap [ms].
+        clock_tolerance_ms: tracker frames stamped (``stamp_ns``, ``origin_ns``, any
+            ``sensed_ns``) further than this in the future are rejected: the clocks of the
+            gateway and IK machines disagree by more than NTP/PTP allows [ms].
+        max_tracker_distance_m: tracker positions further than this from the robot base are
+            rejected as nonsense (a calibrated operator stands within reach) [m].
         clutch_groups: operator joint set -> the robot tasks it engages (task names of the robot
             config). Empty: derived from the robot config's ``[tasks.*].group``.
     """
@@ -36,9 +44,24 @@ class IkServerConfig(ServiceBase):
     tracker_timeout_ms: float = 150.0
     joint_state_timeout_ms: float = 200.0
     resync_threshold_rad: float = 0.25
+    reanchor_gap_ms: float = 40.0
+    clock_tolerance_ms: float = 50.0
+    max_tracker_distance_m: float = 5.0
     clutch_groups: dict[str, list[str]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.rate_hz <= 2000.0:
             raise ConfigError("rate_hz", f"must be within 1..2000 Hz, got {self.rate_hz}")
-        require_positive(self, ("preview_rate_hz", "diagnostics_rate_hz", "grasp_rate_hz"))
+        require_positive(
+            self,
+            (
+                "preview_rate_hz",
+                "diagnostics_rate_hz",
+                "grasp_rate_hz",
+                "tracker_timeout_ms",
+                "joint_state_timeout_ms",
+                "reanchor_gap_ms",
+                "clock_tolerance_ms",
+                "max_tracker_distance_m",
+            ),
+        )

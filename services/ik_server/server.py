@@ -35,7 +35,14 @@ from astro_teleop.common.messages import (
     now_ns,
 )
 from astro_teleop.common.robot_model import RobotModel
-from astro_teleop.common.runtime import Inbox, LatencyStats, LivelinessWatch, Publisher, RateLoop
+from astro_teleop.common.runtime import (
+    Inbox,
+    LatencyStats,
+    LivelinessWatch,
+    Publisher,
+    RateLoop,
+    Received,
+)
 from astro_teleop.services.ik_server.config import IkServerConfig
 from astro_teleop.services.ik_server.ik import TeleopIk
 from astro_teleop.services.ik_server.targets import TargetShaper, TaskBinding, se3_to_pose
@@ -85,6 +92,7 @@ class IkServerCounters:
     steps: int = 0
     ik_failures: int = 0
     resyncs: int = 0
+    reanchors: int = 0
     holds: int = 0
 
 
@@ -117,9 +125,14 @@ class IkServer:
             JointState,
             self.drops,
             lambda m: _check_names(m.names, names),
+            on_message=self._on_joint_state,
             lease_expiry_ns=int(config.joint_state_timeout_ms * 1e6),
             holder_alive=self.alive.alive,
         )
+        self._robot_held = threading.Event()
+        """Set when the robot's bridge went from ``following`` to anything else (a hold)."""
+        self._robot_mode = ""
+        self._last_tick_ns: int | None = None
         self.latency = LatencyStats()
         self.counters = IkServerCounters()
         self.q_cmd: np.ndarray | None = None
@@ -129,11 +142,55 @@ class IkServer:
         self.ready = threading.Event()
 
     def _check_frame(self, frame: TrackerFrame) -> None:
-        for g in frame.operator.grasps:
+        """What the codec cannot know: the robot's grasp types, the sanity radius, the clock."""
+        for i, g in enumerate(frame.operator.grasps):
             if g.grasp_type not in self.grasp_types:
                 raise MessageError(
-                    "operator.grasps.grasp_type", f"{g.grasp_type!r} not one of {self.grasp_types}"
+                    f"operator.grasps[{i}].grasp_type",
+                    f"{g.grasp_type!r} not one of {self.grasp_types}",
+                    "unknown_grasp_type",
                 )
+        radius = self.config.max_tracker_distance_m
+        for i, t in enumerate(frame.trackers):
+            r = float(np.linalg.norm(t.pose.position_m))
+            if r > radius:
+                raise MessageError(
+                    f"trackers[{i}].pose.position_m",
+                    f"{r:.3g} m from the robot base (max_tracker_distance_m = {radius:g})",
+                    "position_out_of_range",
+                )
+        now = now_ns()
+        newest_ok = now + int(self.config.clock_tolerance_ms * 1e6)
+        oldest_ok = now - int(self.config.tracker_timeout_ms * 1e6)
+        h = frame.header
+        stamps = [("header.stamp_ns", h.stamp_ns), ("header.origin_ns", h.origin_ns)]
+        stamps += [(f"trackers[{i}].sensed_ns", t.sensed_ns) for i, t in enumerate(frame.trackers)]
+        for where, t_ns in stamps:
+            if t_ns > newest_ok:
+                raise MessageError(
+                    where,
+                    f"{(t_ns - now) * 1e-6:.1f} ms in the future (clock_tolerance_ms = "
+                    f"{self.config.clock_tolerance_ms:g}): are the machines' clocks in sync?",
+                    "from_the_future",
+                )
+            if t_ns < oldest_ok:
+                raise MessageError(
+                    where,
+                    f"{(now - t_ns) * 1e-6:.1f} ms old (tracker_timeout_ms = "
+                    f"{self.config.tracker_timeout_ms:g})",
+                    "too_old",
+                )
+
+    def _on_joint_state(self, rec: Received[JointState]) -> None:
+        """Every accepted state, on Zenoh's thread: catch a hold even if it lasted one tick."""
+        if self._robot_mode == "following" and rec.msg.mode != "following":
+            self._robot_held.set()
+        self._robot_mode = rec.msg.mode
+
+    def _tracker_age_ns(self, rec: Received[TrackerFrame], t_ns: int) -> int:
+        """A frame's age: since it arrived and since its oldest valid pose was sensed [ns]."""
+        sensed = [t.sensed_ns for t in rec.msg.trackers if t.valid]
+        return max(t_ns - rec.received_ns, t_ns - min(sensed, default=rec.msg.header.origin_ns))
 
     # ------------------------------------------------------------------ main loop
     def run(self, session: zenoh.Session, stop: threading.Event) -> None:
@@ -168,7 +225,8 @@ class IkServer:
                     continue
                 fresh = (
                     frame_rec is not None
-                    and (t_start - frame_rec.received_ns) < self.config.tracker_timeout_ms * 1e6
+                    and self._tracker_age_ns(frame_rec, t_start)
+                    < self.config.tracker_timeout_ms * 1e6
                 )
                 if frame_rec is not None and frame_rec.msg.header.seq != self._last_tracker_seq:
                     self._last_tracker_seq = frame_rec.msg.header.seq
@@ -232,7 +290,23 @@ class IkServer:
                 self.shaper.reset()
             return False
         q_meas = np.asarray(rec.msg.position_rad)
-        if self.q_cmd is None:
+        gap_ns = 0 if self._last_tick_ns is None else t_ns - self._last_tick_ns
+        self._last_tick_ns = t_ns
+        held = self._robot_held.is_set()
+        self._robot_held.clear()
+        if self.q_cmd is not None and (held or gap_ns > self.config.reanchor_gap_ms * 1e6):
+            # The robot held (watchdog, fault, lost commander) or this loop stalled: what the
+            # operator did meanwhile is not caught up on; restart from where the robot is.
+            self.counters.reanchors += 1
+            log.log(
+                logging.INFO if held else logging.WARNING,
+                "%s: restarting from the measured state, re-anchoring",
+                f"robot {rec.msg.mode}" if held else f"IK loop stalled {gap_ns * 1e-6:.0f} ms",
+            )
+            self.q_cmd = np.clip(q_meas, self.robot.q_lower, self.robot.q_upper)
+            self.shaper.reset()
+            self.ik.reset_motion(np.asarray(rec.msg.velocity_rad_s))
+        elif self.q_cmd is None:
             self.q_cmd = np.clip(q_meas, self.robot.q_lower, self.robot.q_upper)
             self.shaper.reset()
             self.ik.reset_motion(np.asarray(rec.msg.velocity_rad_s))
@@ -315,10 +389,11 @@ class IkServer:
             "steps": c.steps,
             "ik_failures": c.ik_failures,
             "resyncs": c.resyncs,
+            "reanchors": c.reanchors,
             "hold_steps": c.holds,
             "dropped_total": self.drops.total,
         }
-        counters.update({f"dropped_{k}": v for k, v in self.drops.counts.items()})
+        counters.update(self.drops.counters())
         counters.update(self.joint_state.counters())
         counters.update(self.trackers.counters())
         values = {

@@ -211,7 +211,7 @@ class MrPreview:
             loop.tick()
 
     def _diagnostics(self, rate_hz: float) -> Diagnostics:
-        counters = {f"dropped_{k}": v for k, v in self.drops.counts.copy().items()}
+        counters = self.drops.counters()
         counters |= self.joint_state.counters() | self.ik_preview.counters()
         counters["virtual_frames"] = self.virtual_frames
         clients = len(self.server.get_clients()) if self.server is not None else 0

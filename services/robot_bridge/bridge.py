@@ -130,9 +130,11 @@ class RobotBridge:
             "driver_errors": 0,
             "overruns": 0,
             "watchdog_trips": 0,
+            "command_stale_at_apply": 0,
         }
         self._state: DriverState | None = None
         self._applied: Received[JointCommand] | None = None
+        self._stale: Received[JointCommand] | None = None
         self._applied_grasp: Received[GraspCommand] | None = None
         self._grasps_frozen = True
         self._command_latency_ms = -1.0
@@ -258,6 +260,13 @@ class RobotBridge:
         trips = self.watchdog.trips
         following = self.watchdog.update(None if rec is None else rec.received_ns, t)
         following = following and not brake
+        if following and rec is not None and self.validator.too_old(rec.msg, t):
+            # The age limit holds when the command is applied, not only on arrival: a command
+            # delayed in transit, or waiting for this tick, is not executed late.
+            following = False
+            if rec is not self._stale:
+                self._stale = rec
+                self.counters["command_stale_at_apply"] += 1
         if self.watchdog.trips != trips:
             self.counters["watchdog_trips"] = self.watchdog.trips
             log.log(  # expected while the stack shuts down: the IK may be gone first
@@ -369,6 +378,11 @@ class RobotBridge:
             out[f"{prefix}_not_commander"] = counts.get("not_holder", 0) + counts.get(
                 "not_commander", 0
             )
+            out |= {
+                f"{prefix}_{k.removeprefix('dropped_')}": v
+                for k, v in drops.counters().items()
+                if k.startswith("rejected_")
+            }
         out |= self.commands.counters() | self.grasp_commands.counters()
         out["commands_received"] = self.commands.count
         out["grasp_commands_received"] = self.grasp_commands.count

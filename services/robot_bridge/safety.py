@@ -42,9 +42,9 @@ class CommandRejectedError(MessageError):
         category: ``invalid`` (names, values, limits) or ``stale`` (too old or from the future).
     """
 
-    def __init__(self, category: str, field_path: str, reason: str) -> None:
+    def __init__(self, category: str, field_path: str, reason: str, code: str = "") -> None:
         self.category = category
-        super().__init__(field_path, reason)
+        super().__init__(field_path, reason, code or category)
 
 
 class RejectionCounter(DropCounter):
@@ -94,6 +94,7 @@ class CommandValidator:
                 "header.stamp_ns",
                 f"command is {age_ns * 1e-6:.1f} ms old "
                 f"(max_command_age_ms = {self.max_age_ns * 1e-6:g})",
+                "too_old",
             )
         if age_ns < -self.max_age_ns:
             raise CommandRejectedError(
@@ -101,7 +102,12 @@ class CommandValidator:
                 "header.stamp_ns",
                 f"command stamped {-age_ns * 1e-6:.1f} ms in the "
                 "future: the clocks of the IK and bridge machines are not in sync",
+                "from_the_future",
             )
+
+    def too_old(self, cmd: JointCommand, t_ns: int) -> bool:
+        """Whether ``cmd`` is older than the age limit at ``t_ns`` (when it would be applied)."""
+        return t_ns - cmd.header.stamp_ns > self.max_age_ns
 
     def order(self, names: list[str]) -> np.ndarray:
         """Index array mapping the spec's joint order into ``names``' order."""
@@ -116,6 +122,7 @@ class CommandValidator:
                     "names",
                     f"joint names do not match the robot's: missing "
                     f"{missing}, unknown {unknown}, {len(names)} given for {self.spec.n} joints",
+                    "wrong_joint_names",
                 )
             pos = {n: i for i, n in enumerate(names)}
             idx = np.array([pos[n] for n in self.spec.joint_names])
@@ -130,7 +137,7 @@ class CommandValidator:
         q = np.asarray(cmd.position_rad, dtype=float)[idx]
         v = np.asarray(cmd.velocity_rad_s, dtype=float)[idx]
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(v))):
-            raise CommandRejectedError("invalid", "position_rad", "non-finite value")
+            raise CommandRejectedError("invalid", "position_rad", "non-finite value", "non_finite")
         out = (q < s.q_lower - self.tol) | (q > s.q_upper + self.tol)
         if np.any(out):
             i = int(np.flatnonzero(out)[0])
@@ -139,6 +146,7 @@ class CommandValidator:
                 f"position_rad[{s.joint_names[i]}]",
                 f"{q[i]:.6g} rad outside [{s.q_lower[i]:.6g}, {s.q_upper[i]:.6g}] "
                 f"({int(out.sum())} joint(s) out of limits)",
+                "position_limit",
             )
         fast = np.abs(v) > s.v_max * (1.0 + 1e-6) + self.tol
         if np.any(fast):
@@ -147,6 +155,7 @@ class CommandValidator:
                 "invalid",
                 f"velocity_rad_s[{s.joint_names[i]}]",
                 f"|{v[i]:.6g}| rad/s exceeds v_max {s.v_max[i]:.6g} rad/s",
+                "velocity_limit",
             )
         self._check_age(cmd.header.stamp_ns)
 
@@ -162,17 +171,20 @@ class CommandValidator:
         """Raise :class:`CommandRejectedError` unless ``cmd`` may be applied."""
         sides = [g.side for g in cmd.grasps]
         if len(set(sides)) != len(sides):
-            raise CommandRejectedError("invalid", "grasps", f"a side appears twice: {sides}")
+            raise CommandRejectedError(
+                "invalid", "grasps", f"a side appears twice: {sides}", "duplicate_side"
+            )
         for i, g in enumerate(cmd.grasps):
             if g.grasp_type not in self.spec.grasp_types:
                 raise CommandRejectedError(
                     "invalid",
                     f"grasps[{i}].grasp_type",
                     f"{g.grasp_type!r} not one of {list(self.spec.grasp_types)}",
+                    "unknown_grasp_type",
                 )
             if not 0.0 <= g.closure <= 1.0:
                 raise CommandRejectedError(
-                    "invalid", f"grasps[{i}].closure", f"{g.closure} not in [0, 1]"
+                    "invalid", f"grasps[{i}].closure", f"{g.closure} not in [0, 1]", "closure_range"
                 )
         self._check_age(cmd.header.stamp_ns)
 
