@@ -1,12 +1,14 @@
 """The operator page in a real headless Chromium with Meta's WebXR emulator (iwer), end to end.
 
 ``tests/browser/webxr_driver.mjs`` (playwright-core driving Debian's /usr/bin/chromium) opens
-the page the real WebXR source serves, enters the immersive session on an emulated Quest 3 and
-then moves/presses the emulated headset and controllers on command.
+the page the real WebXR source serves, at the operator URL the source logs (with its session
+token, ``#token=...``), enters the immersive session on an emulated Quest 3 and then
+moves/presses the emulated headset and controllers on command.
 
 1. Source level: poses arrive converted to z-up, buttons and sticks are named for
    ``quest_touch``, the stream runs at the page's frame rate and the gateway's status shows up
-   in the page (and its in-headset panel).
+   in the page (and its in-headset panel). A page without the token, or with a wrong one, is
+   refused and cannot take over; a second page with the token takes over when asked.
 2. Whole stack over a real Zenoh router: gateway (in-process, WebXR source), IK server and
    robot bridge (simulator) as processes. Holding Y calibrates, squeezing both grips enables
    (deadman), moving the emulated right controller moves the simulated robot's right arm,
@@ -44,6 +46,8 @@ CHROMIUM = Path("/usr/bin/chromium")
 NODE = shutil.which("node")
 C = np.array([[0.0, 0.0, -1.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 S = math.sqrt(0.5)
+LONG: dict[str, Any] = {"timeout_ms": 15000, "timeout_s": 20.0}
+"""Generous waits for page events (a busy machine): the driver's and ours."""
 
 pytestmark = pytest.mark.skipif(
     not CHROMIUM.exists()
@@ -123,15 +127,16 @@ class EmulatedHeadset:
 
 @pytest.fixture(scope="module")
 def webxr() -> Iterator[WebXRSource]:
+    """The source with a fresh session token, as the gateway starts it."""
     with WebXRSource(WebXRConfig(host="127.0.0.1", port=0)) as src:
         yield src
 
 
 @pytest.fixture(scope="module")
 def headset(webxr: WebXRSource) -> Iterator[EmulatedHeadset]:
-    """One browser for the source-level tests (a Chromium launch costs seconds); the takeover
-    test, which hands the session to a second page, runs last."""
-    h = EmulatedHeadset(webxr.url)
+    """One browser for the source-level tests (a Chromium launch costs seconds), opened at the
+    operator URL; the takeover test, which hands the session to another page, runs last."""
+    h = EmulatedHeadset(webxr.operator_url)
     yield h
     h.close()
 
@@ -256,23 +261,52 @@ def test_emulated_quest_streams_poses_and_buttons_and_shows_the_status(
     )
 
 
+def test_page_without_the_token_is_refused_and_cannot_take_over(
+    webxr: WebXRSource, headset: EmulatedHeadset
+) -> None:
+    """The page opened at the bare address (no ``#token=``) or with a stale token is refused,
+    says why, offers no takeover button, and its takeover request is refused too."""
+    session = webxr.status()["session"]
+    bare = headset.cmd(cmd="open_page", url=webxr.url, timeout_s=30.0)
+    assert not bare["connected"] and bare["refused_code"] == "token_missing"
+    assert "no session token" in bare["refused"] and "REFUSED" in bare["dom_status"]
+    assert not bare["takeover_visible"]
+    stale = headset.cmd(cmd="open_page", url=webxr.url + "#token=" + "x" * 22, timeout_s=30.0)
+    assert stale["refused_code"] == "token_wrong" and not stale["takeover_visible"]
+
+    headset.cmd(cmd="reconnect", page=stale["page"], takeover=True)  # what the button would do
+    again = headset.cmd(cmd="wait_link", page=stale["page"], key="refused", truthy=True, **LONG)
+    assert again["state"]["refusedCode"] == "token_wrong"
+    assert "takeover refused" in again["state"]["refused"]
+    st = webxr.status()
+    assert st["refused_token"] == 2 and st["refused_takeovers"] == 1
+    assert st["takeovers"] == 0 and st["session"] == session
+    assert headset.cmd(cmd="report", page=0)["connected"]
+    wait_sample(webxr, lambda s: "head" in s.poses)  # the operator's page still streams
+
+
 def test_second_page_is_refused_until_it_explicitly_takes_over(
     webxr: WebXRSource, headset: EmulatedHeadset
 ) -> None:
-    second = headset.cmd(cmd="open_page")  # another tab/headset opening the page
-    assert not second["connected"]
+    """Another page opened at the operator URL (the token in its fragment): refused while the
+    first page owns the session, then takes over with the token read from its own URL."""
+    refused_before = webxr.status()["refused"]
+    second = headset.cmd(cmd="open_page", timeout_s=30.0)  # another tab/headset, same URL
+    assert not second["connected"] and second["refused_code"] == "owned"
     assert "another operator page" in second["refused"]
     assert "REFUSED" in second["dom_status"] and second["takeover_visible"]
     st = webxr.status()
-    assert st["refused"] == 1 and st["takeovers"] == 0
+    assert st["refused"] == refused_before + 1 and st["takeovers"] == 0
     wait_sample(webxr, lambda s: "head" in s.poses)  # the first page still streams
 
-    headset.cmd(cmd="click", page=1, selector="#takeover")  # the explicit request
-    old = headset.cmd(cmd="wait_link", page=0, key="takenOverBy", truthy=True)
-    new = headset.cmd(cmd="wait_link", page=1, key="connected", truthy=True)
+    n = second["page"]
+    headset.cmd(cmd="click", page=n, selector="#takeover")  # the explicit request
+    old = headset.cmd(cmd="wait_link", page=0, key="takenOverBy", truthy=True, **LONG)
+    new = headset.cmd(cmd="wait_link", page=n, key="connected", truthy=True, **LONG)
     assert "TAKEN OVER" in old["dom_status"]
     assert new["state"]["session"] != old["state"]["session"]
-    assert webxr.status()["takeovers"] == 1
+    st = webxr.status()
+    assert st["takeovers"] == 1 and st["session"] == new["state"]["session"]
 
 
 # --------------------------------------------------------------------------- 2. whole stack
@@ -342,7 +376,7 @@ def test_whole_stack_emulated_controllers_drive_the_simulated_robot(
                 t0 = time.perf_counter()
                 assert obs.wait(stack_up, 60.0), f"stack not alive: {obs.alive}"
                 t_alive = time.perf_counter()
-                headset = headset_factory(src.url)
+                headset = headset_factory(src.operator_url)
                 t_page = time.perf_counter()
                 _drive_whole_stack(headset, obs)
                 print(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import logging
 import math
 import threading
 import time
@@ -15,7 +16,8 @@ from typing import Any
 import numpy as np
 import pytest
 from websockets.asyncio.client import ClientConnection, connect
-from websockets.exceptions import ConnectionClosed
+from websockets.exceptions import ConnectionClosed, InvalidStatus
+from websockets.typing import Origin
 
 from astro_teleop.common.config import ConfigError, from_mapping
 from astro_teleop.services.tracker_gateway.sources.base import (
@@ -26,6 +28,7 @@ from astro_teleop.services.tracker_gateway.sources.webxr import (
     CLOSE_NO_HELLO,
     CLOSE_REFUSED,
     CLOSE_TAKEN_OVER,
+    CLOSE_UNAUTHORIZED,
     WebXRConfig,
     WebXRSource,
 )
@@ -64,7 +67,8 @@ def pose_frame(seq: int, x: float = 0.0, **extra: Any) -> dict[str, Any]:
     return frame
 
 
-HELLO = json.dumps({"v": 1, "type": "hello", "client": "pytest"})
+TOKEN = "pytest-session-token-0123456789"
+"""The session token of the ``source`` fixture (``[source.options] token``)."""
 
 
 # --------------------------------------------------------------------------- parsing
@@ -108,6 +112,8 @@ def _bad(mutate: Any) -> str:
         (_bad(lambda f: f["inputs"].update(middle=f["inputs"]["right"])), "invalid"),
         (_bad(lambda f: f["inputs"]["right"].update(profiles=["x" * 65])), "invalid"),
         (json.dumps({"v": 1, "type": "hello", "client": "x", "takeover": "yes"}), "invalid"),
+        (json.dumps({"v": 1, "type": "hello", "client": "x", "token": 12345}), "invalid"),
+        (json.dumps({"v": 1, "type": "hello", "client": "x", "token": "t" * 257}), "invalid"),
         ("[" * 100_000 + "]" * 100_000, "oversized"),
         (json.dumps(pose_frame(1, pad="x" * 20000)), "oversized"),
     ],
@@ -133,13 +139,35 @@ def test_config_names_bad_layout_and_valid_choices() -> None:
         from_mapping(WebXRConfig, {"certfile": "/tmp/x.pem"})
 
 
+@pytest.mark.parametrize("token", ["", "short-secret", "with spaces 0123456789", "é" * 20])
+def test_config_token_must_be_16_url_safe_characters_and_is_never_echoed(token: str) -> None:
+    with pytest.raises(ConfigError, match=r"token.*16\.\.128 URL-safe") as err:
+        from_mapping(WebXRConfig, {"token": token})
+    assert not token or token not in str(err.value)
+
+
+def test_a_fresh_token_at_each_start_in_the_operator_url_only() -> None:
+    a = WebXRSource(WebXRConfig(host="127.0.0.1", port=0))
+    b = WebXRSource(WebXRConfig(host="127.0.0.1", port=0))
+    token_a = a.operator_url.split("#token=", 1)[1]
+    token_b = b.operator_url.split("#token=", 1)[1]
+    assert len(token_a) >= 16 and token_a != token_b
+    assert a.operator_url == a.url + "#token=" + token_a
+    assert token_a not in json.dumps(a.status()) and token_a not in a.url
+    fixed = WebXRConfig(host="127.0.0.1", port=0, token=TOKEN)
+    assert WebXRSource(fixed).operator_url.endswith("#token=" + TOKEN)
+    assert TOKEN not in repr(fixed)
+
+
 # --------------------------------------------------------------------------- server
 
 
 @pytest.fixture
 def source(request: pytest.FixtureRequest) -> Iterator[WebXRSource]:
     options = getattr(request, "param", {})
-    src = WebXRSource(from_mapping(WebXRConfig, {"host": "127.0.0.1", "port": 0, **options}))
+    src = WebXRSource(
+        from_mapping(WebXRConfig, {"host": "127.0.0.1", "port": 0, "token": TOKEN, **options})
+    )
     with src:
         yield src
 
@@ -148,9 +176,20 @@ def ws_url(src: WebXRSource) -> str:
     return f"ws://127.0.0.1:{src.port}/ws"
 
 
-async def hello(ws: ClientConnection, takeover: bool = False) -> dict[str, Any]:
-    await ws.send(json.dumps({"v": 1, "type": "hello", "client": "pytest", "takeover": takeover}))
-    return json.loads(await asyncio.wait_for(ws.recv(), 2.0))
+def ws_connect(src: WebXRSource, **kwargs: Any) -> connect:
+    """A WebSocket client to ``src`` as the page would open it: with the page's ``Origin``."""
+    return connect(ws_url(src), origin=Origin(f"http://127.0.0.1:{src.port}"), **kwargs)
+
+
+async def hello(
+    ws: ClientConnection, takeover: bool = False, token: str | None = TOKEN
+) -> dict[str, Any]:
+    """Say hello (with ``token`` unless None) and return the answer (welcome or refused)."""
+    frame: dict[str, Any] = {"v": 1, "type": "hello", "client": "pytest", "takeover": takeover}
+    if token is not None:
+        frame["token"] = token
+    await ws.send(json.dumps(frame))
+    return json.loads(await asyncio.wait_for(ws.recv(), 5.0))
 
 
 async def recv_type(ws: ClientConnection, kind: str, timeout_s: float = 2.0) -> dict[str, Any]:
@@ -202,7 +241,7 @@ async def stream(ws: ClientConnection, n: int, rate_hz: float, start_seq: int = 
 
 def test_a_client_streaming_90hz_for_2s(source: WebXRSource) -> None:
     async def client() -> dict[str, Any]:
-        async with connect(ws_url(source)) as ws:
+        async with ws_connect(source) as ws:
             welcome = await hello(ws)
             sent = await stream(ws, 180, 90.0)
             await ws.send(json.dumps({"v": 1, "type": "ping", "id": 9, "t_ms": 1.5}))
@@ -254,7 +293,7 @@ def test_bad_frames_rejected_and_counted_while_the_good_client_stays(source: Web
 
     async def run() -> dict[str, Any]:
         out: dict[str, Any] = {}
-        async with connect(ws_url(source)) as good:
+        async with ws_connect(source) as good:
             await hello(good)
             await stream(good, 10, 200.0)
             errors = []
@@ -266,7 +305,7 @@ def test_bad_frames_rejected_and_counted_while_the_good_client_stays(source: Web
             out["errors"] = errors
             # A second connection sending a frame over the hard cap is cut (1009);
             # the owner's connection is untouched.
-            async with connect(ws_url(source), max_size=None) as rogue:
+            async with ws_connect(source, max_size=None) as rogue:
                 await rogue.send("x" * (source.config.hard_max_frame_bytes + 1))
                 try:
                     await asyncio.wait_for(rogue.recv(), 2.0)
@@ -296,7 +335,7 @@ def test_bad_frames_rejected_and_counted_while_the_good_client_stays(source: Web
 
 def test_error_replies_are_rate_limited_but_every_bad_frame_counted(source: WebXRSource) -> None:
     async def run() -> list[dict[str, Any]]:
-        async with connect(ws_url(source)) as ws:
+        async with ws_connect(source) as ws:
             await hello(ws)
             for _ in range(50):
                 await ws.send("garbage")
@@ -316,10 +355,10 @@ def test_error_replies_are_rate_limited_but_every_bad_frame_counted(source: WebX
 
 def test_second_client_is_refused_and_the_owner_keeps_streaming(source: WebXRSource) -> None:
     async def run() -> dict[str, Any]:
-        async with connect(ws_url(source)) as a:
+        async with ws_connect(source) as a:
             await hello(a)
             await stream(a, 5, 100.0)
-            async with connect(ws_url(source)) as b:
+            async with ws_connect(source) as b:
                 refused = await hello(b)
                 with pytest.raises(ConnectionClosed) as closed:
                     await asyncio.wait_for(b.recv(), 2.0)
@@ -347,9 +386,9 @@ def test_second_client_is_refused_and_the_owner_keeps_streaming(source: WebXRSou
 
 def test_explicit_takeover_is_announced_to_both_pages(source: WebXRSource) -> None:
     async def run() -> dict[str, Any]:
-        async with connect(ws_url(source)) as a:
+        async with ws_connect(source) as a:
             welcome_a = await hello(a)
-            async with connect(ws_url(source)) as b:
+            async with ws_connect(source) as b:
                 welcome_b = await hello(b, takeover=True)
                 taken = await recv_type(a, "taken_over")
                 with pytest.raises(ConnectionClosed) as closed:
@@ -373,9 +412,9 @@ def test_explicit_takeover_is_announced_to_both_pages(source: WebXRSource) -> No
 @pytest.mark.parametrize("source", [{"allow_takeover": False}], indirect=True)
 def test_takeover_can_be_disabled(source: WebXRSource) -> None:
     async def run() -> dict[str, Any]:
-        async with connect(ws_url(source)) as a:
+        async with ws_connect(source) as a:
             await hello(a)
-            async with connect(ws_url(source)) as b:
+            async with ws_connect(source) as b:
                 return await hello(b, takeover=True)
 
     out = asyncio.run(run())
@@ -386,10 +425,10 @@ def test_takeover_can_be_disabled(source: WebXRSource) -> None:
 @pytest.mark.parametrize("source", [{"hello_timeout_s": 0.3}], indirect=True)
 def test_connection_without_hello_is_closed_and_does_not_own(source: WebXRSource) -> None:
     async def run() -> tuple[int, int, dict[str, Any]]:
-        async with connect(ws_url(source)) as silent:
+        async with ws_connect(source) as silent:
             with pytest.raises(ConnectionClosed) as c1:
                 await asyncio.wait_for(silent.recv(), 2.0)
-        async with connect(ws_url(source)) as early:
+        async with ws_connect(source) as early:
             await early.send(json.dumps(pose_frame(0)))
             err = await recv_type(early, "error")
             with pytest.raises(ConnectionClosed) as c2:
@@ -404,7 +443,7 @@ def test_connection_without_hello_is_closed_and_does_not_own(source: WebXRSource
 
 def test_status_is_pushed_to_the_page_on_change(source: WebXRSource) -> None:
     async def run() -> list[dict[str, Any]]:
-        async with connect(ws_url(source)) as ws:
+        async with ws_connect(source) as ws:
             await hello(ws)
             first = await recv_type(ws, "status")
             t = time.perf_counter()
@@ -427,7 +466,7 @@ def test_status_is_pushed_to_the_page_on_change(source: WebXRSource) -> None:
 )
 def test_waist_from_headset_yaw_when_configured(source: WebXRSource) -> None:
     async def run() -> None:
-        async with connect(ws_url(source)) as ws:
+        async with ws_connect(source) as ws:
             await hello(ws)
             f = pose_frame(0)
             f["poses"]["head"]["q"] = [0.0, S, 0.0, S]  # turned 90 deg left
@@ -457,11 +496,143 @@ def test_page_is_served_and_nothing_outside_it(source: WebXRSource) -> None:
 
 def test_cross_origin_websocket_is_refused(source: WebXRSource) -> None:
     async def run() -> None:
-        async with connect(ws_url(source), origin="https://evil.example"):
+        async with connect(ws_url(source), origin=Origin("https://evil.example")):
             pass
 
-    with pytest.raises(Exception, match="403"):
+    with pytest.raises(InvalidStatus) as err:
         asyncio.run(run())
+    assert err.value.response.status_code == 403
+    assert b"cross-origin" in err.value.response.body
+    assert source.status()["refused_cross_origin"] == 1
+
+
+def test_websocket_without_origin_is_refused_counted_and_warned_once_a_second(
+    source: WebXRSource, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A client that sends no ``Origin`` (not a browser page: a script on the LAN) is refused
+    at the upgrade (403, saying why), every time; the warnings are rate-limited."""
+    n = 20
+
+    async def run() -> tuple[list[InvalidStatus], dict[str, Any]]:
+        refusals = []
+        for _ in range(n):
+            try:
+                async with connect(ws_url(source)):  # websockets sends no Origin by default
+                    pass
+            except InvalidStatus as exc:
+                refusals.append(exc)
+        async with ws_connect(source) as page:  # the gateway still serves the page
+            welcome = await hello(page)
+        return refusals, welcome
+
+    caplog.set_level(logging.WARNING, logger="astro_teleop.tracker_gateway.webxr")
+    t0 = time.monotonic()
+    refusals, welcome = asyncio.run(run())
+    elapsed_s = time.monotonic() - t0
+    assert len(refusals) == n, "a client without Origin got a WebSocket"
+    assert {r.response.status_code for r in refusals} == {403}
+    body = refusals[0].response.body.decode()
+    assert "no Origin header" in body and body.count("\n") == 1
+    assert welcome["type"] == "welcome"
+    st = source.status()
+    assert st["refused_no_origin"] == n and st["refused_cross_origin"] == 0
+    warned = [r for r in caplog.records if "no Origin" in r.getMessage()]
+    assert 1 <= len(warned) <= elapsed_s / 1.0 + 1, [r.getMessage() for r in warned]
+
+
+@pytest.mark.parametrize(
+    ("token", "code"),
+    [
+        (None, "token_missing"),
+        ("", "token_missing"),
+        ("pytest-session-token-0123456780", "token_wrong"),
+        ("é" * 20, "token_wrong"),
+        ("\ud800", "token_wrong"),  # a lone surrogate: still refused, not a crash
+    ],
+)
+def test_hello_without_the_right_token_is_refused_saying_what_is_missing(
+    source: WebXRSource, token: str | None, code: str
+) -> None:
+    """Even a free session needs the token: the stray client's stream would drive the robot."""
+
+    async def run() -> tuple[dict[str, Any], int]:
+        async with ws_connect(source) as ws:
+            refused = await hello(ws, token=token)
+            with pytest.raises(ConnectionClosed) as closed:
+                await asyncio.wait_for(ws.recv(), 5.0)
+        return refused, closed.value.rcvd.code if closed.value.rcvd else -1
+
+    refused, close_code = asyncio.run(run())
+    assert refused["type"] == "refused" and refused["code"] == code
+    assert "session token" in refused["reason"] and "#token=" in refused["reason"]
+    assert TOKEN not in json.dumps(refused) and "owner" not in refused
+    assert close_code == CLOSE_UNAUTHORIZED
+    st = source.status()
+    assert st["refused_token"] == 1 and st["refused_takeovers"] == 0
+    assert not st["connected"]
+
+
+def test_takeover_without_the_right_token_is_refused_and_the_owner_keeps_the_session(
+    source: WebXRSource,
+) -> None:
+    async def run() -> dict[str, Any]:
+        out: dict[str, Any] = {"refused": [], "codes": []}
+        async with ws_connect(source) as owner:
+            out["welcome"] = await hello(owner)
+            await stream(owner, 5, 100.0)
+            for token in (None, "", "not-the-session-token-0000"):
+                async with ws_connect(source) as rogue:
+                    out["refused"].append(await hello(rogue, takeover=True, token=token))
+                    with pytest.raises(ConnectionClosed) as closed:
+                        await asyncio.wait_for(rogue.recv(), 5.0)
+                    out["codes"].append(closed.value.rcvd.code if closed.value.rcvd else -1)
+            out["status"] = source.status()
+            await stream(owner, 5, 100.0, start_seq=5)
+            await owner.send(json.dumps({"v": 1, "type": "ping", "id": 3, "t_ms": 0.0}))
+            out["pong"] = await recv_type(owner, "pong", timeout_s=5.0)  # never a taken_over
+        return out
+
+    with Collector(source) as col:
+        out = asyncio.run(run())
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and not any(
+            s.poses["right"].position_m[1] == pytest.approx(-0.004) for _, s in col.samples
+        ):
+            time.sleep(0.02)
+    assert [r["code"] for r in out["refused"]] == ["token_missing", "token_missing", "token_wrong"]
+    assert all(r["reason"].startswith("takeover refused") for r in out["refused"])
+    assert all(TOKEN not in json.dumps(r) and "owner" not in r for r in out["refused"])
+    assert out["codes"] == [CLOSE_UNAUTHORIZED] * 3
+    st = out["status"]
+    assert st["connected"] and st["session"] == out["welcome"]["session"]
+    assert st["refused_takeovers"] == 3 and st["takeovers"] == 0 and st["refused"] == 0
+    assert out["pong"]["id"] == 3
+    assert any(s.poses["right"].position_m[1] == pytest.approx(-0.004) for _, s in col.samples)
+
+
+def test_the_operator_url_with_its_token_is_logged_at_any_log_level() -> None:
+    """``astro-teleop up`` runs the gateway at WARNING: the URL still shows, token included."""
+
+    class Records(logging.Handler):
+        def __init__(self) -> None:
+            super().__init__()
+            self.messages: list[str] = []
+
+        def emit(self, record: logging.LogRecord) -> None:
+            self.messages.append(record.getMessage())
+
+    root = logging.getLogger()
+    handler, level = Records(), root.level
+    root.addHandler(handler)
+    root.setLevel(logging.WARNING)
+    try:
+        with WebXRSource(WebXRConfig(host="127.0.0.1", port=0)) as src:
+            url = src.operator_url
+    finally:
+        root.removeHandler(handler)
+        root.setLevel(level)
+    assert "#token=" in url
+    assert any(url in m for m in handler.messages), handler.messages
 
 
 def test_port_in_use_fails_at_open_with_the_reason(source: WebXRSource) -> None:

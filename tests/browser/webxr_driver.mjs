@@ -1,6 +1,6 @@
 // Remote control of an emulated Meta Quest 3 running the operator page in headless Chromium.
 //
-//   node webxr_driver.mjs <page url>
+//   node webxr_driver.mjs <page url>     (the operator URL the gateway prints: .../#token=...)
 //
 // Launches Debian's /usr/bin/chromium through playwright-core (never `playwright install`),
 // injects Meta's WebXR emulator (iwer) before the page's own scripts and forces it over
@@ -16,9 +16,12 @@
 //   {"cmd": "wait_status", "key": "message", "equals": <value>, "timeout_ms": 5000}
 //   {"cmd": "grip_offsets"}   -> the emulated controllers' grip-from-target-ray matrices
 //   {"cmd": "report", "page": 0}  -> frame counts, fps, last status, HUD lines of page 0 or 1
-//   {"cmd": "open_page"}      -> opens a second page of the operator URL (same browser) and
-//                                returns its state once it is connected or refused
+//   {"cmd": "open_page", "url": ...}  -> opens another page (same browser) of "url" (default:
+//                                the operator URL) and returns its index and state once it is
+//                                connected or refused
 //   {"cmd": "click", "page": 1, "selector": "#takeover"}
+//   {"cmd": "reconnect", "page": 1, "takeover": true}  -> the page's Link.connect(takeover), as
+//                                the takeover button calls it (for a page that hides the button)
 //   {"cmd": "wait_link", "page": 0, "key": "takenOverBy", "truthy": true}
 //   {"cmd": "quit"}
 import { createInterface } from "node:readline";
@@ -55,17 +58,17 @@ try {
     window.__iwer = device;
   });
   const pages = [];
-  const openPage = async () => {
+  const openPage = async (pageUrl = url) => {
     const p = await context.newPage();
     const n = pages.length;
     p.on("console", (m) => console.error(`[page${n} ${m.type()}] ${m.text()}`));
     p.on("pageerror", (e) => console.error(`[page${n} error] ${e}`));
     pages.push(p);
-    await p.goto(url);
+    await p.goto(pageUrl);
     await p.waitForFunction(() => {
       const s = window.astroTeleop && window.astroTeleop.link.state;
       return s && (s.connected || s.refused);
-    }, null, { timeout: 10000 });
+    }, null, { timeout: 20000 });
     return p;
   };
   const t0 = Date.now();
@@ -111,16 +114,22 @@ try {
       left: Array.from(IWER.metaQuestTouchPlus.layout.left.gripOffsetMatrix),
       right: Array.from(IWER.metaQuestTouchPlus.layout.right.gripOffsetMatrix),
     })),
-    open_page: async () => {
-      const p = await openPage();
-      return p.evaluate(() => ({
-        page: window.astroTeleop ? 1 : 0,
+    open_page: async (c) => {
+      const p = await openPage(c.url || url);
+      const n = pages.indexOf(p);
+      return p.evaluate((n) => ({
+        page: n,
         refused: window.astroTeleop.link.state.refused,
+        refused_code: window.astroTeleop.link.state.refusedCode,
         connected: window.astroTeleop.link.state.connected,
         takeover_visible: !document.getElementById("takeover").hidden,
         dom_status: document.getElementById("status").textContent,
-      }));
+      }), n);
     },
+    reconnect: (c) => pages[c.page].evaluate((takeover) => {
+      window.astroTeleop.link.connect(takeover);
+      return {};
+    }, !!c.takeover),
     click: async (c) => { await pages[c.page].click(c.selector); return {}; },
     wait_link: async (c) => {
       await pages[c.page].waitForFunction(({ key, truthy }) =>

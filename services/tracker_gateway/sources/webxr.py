@@ -7,10 +7,20 @@ XR animation frame (the headset's display rate); the protocol is in ``webxr_prot
 ``docs/webxr.md``. Poses are converted from WebXR's y-up frame to the z-up VR world frame
 (``webxr_frames.py``).
 
-Session ownership: the first page that says ``hello`` owns the session. Another page is
-refused with a message naming the owner, unless it explicitly asks for a takeover (and the
-config allows it): the takeover is logged as a warning, the old page is told ``taken_over`` and
-closed, and ``status()["takeovers"]`` counts it. Never a silent takeover.
+Session integrity: a WebSocket upgrade without an ``Origin`` header (not a browser page) or
+from another origin is refused (403). Every ``hello`` must carry the session token
+(``config.token``, else a fresh ``secrets.token_urlsafe(16)`` at each start): the gateway logs
+the operator URL with it in the fragment (``http(s)://host:port/#token=...``, whatever the log
+level) and the page sends it back. A missing or wrong token is refused (``refused``, close
+4004), takeover or not: a stray client can neither claim a free session nor take one over,
+because either way its pose stream (deadman included) would drive the robot. Refusals are
+counted in ``status()`` (``refused_no_origin``, ``refused_cross_origin``, ``refused_token``,
+``refused_takeovers``) and logged as warnings at most once a second.
+
+Session ownership: the first page with the token that says ``hello`` owns the session. Another
+page is refused with a message naming the owner, unless it explicitly asks for a takeover (and
+the config allows it): the takeover is logged as a warning, the old page is told ``taken_over``
+and closed, and ``status()["takeovers"]`` counts it. Never a silent takeover.
 
 Bad frames: frames over ``max_frame_bytes`` or failing validation are answered with an
 ``error`` frame, counted by code in ``status()["rejected"]``, and the connection stays open.
@@ -31,10 +41,14 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import dataclasses
+import hmac
 import http
 import json
 import logging
+import math
 import mimetypes
+import re
+import secrets
 import ssl
 import threading
 import time
@@ -75,6 +89,9 @@ from astro_teleop.services.tracker_gateway.sources.webxr_protocol import (
 log = logging.getLogger("astro_teleop.tracker_gateway.webxr")
 _ws_log = logging.getLogger("astro_teleop.tracker_gateway.webxr.websockets")
 _ws_log.setLevel(logging.WARNING)  # websockets logs every static file served at INFO
+_url_log = logging.getLogger("astro_teleop.tracker_gateway.webxr.url")
+# The operator URL (with the token) shows at any --log-level: no page connects without it.
+_url_log.setLevel(logging.INFO)
 
 PAGE_DIR = Path(__file__).resolve().parent.parent / "webxr"
 """The operator page: ``index.html`` and its JS modules (no build step, nothing remote)."""
@@ -82,6 +99,11 @@ WS_PATH = "/ws"
 CLOSE_REFUSED = 4001
 CLOSE_TAKEN_OVER = 4002
 CLOSE_NO_HELLO = 4003
+CLOSE_UNAUTHORIZED = 4004
+TOKEN_PATTERN = re.compile(r"[A-Za-z0-9_-]{16,128}")
+"""A configured session token: 16..128 URL-safe characters (they go in the page's URL)."""
+WARNING_PERIOD_S = 1.0
+"""Refusal warnings of one kind are logged at most once per period [s] (all are counted)."""
 
 DEFAULT_PROFILE_LAYOUTS = {
     "meta-quest-touch-plus": "quest_touch",
@@ -109,6 +131,9 @@ class WebXRConfig:
         hard_max_frame_bytes: larger frames close the connection (DoS guard) [bytes].
         hello_timeout_s: a connection that has not said ``hello`` by then is closed [s].
         allow_takeover: a second page may take the session over if it explicitly asks.
+        token: the session token every page must present in its ``hello`` (16..128 URL-safe
+            characters, see :data:`TOKEN_PATTERN`); None: a fresh ``secrets.token_urlsafe(16)``
+            at each start. Fix it to keep bookmarked operator URLs valid across restarts.
         torso_yaw_source: ``hold`` (no waist pose) or ``headset_yaw_filtered``.
         torso_yaw_time_constant_s: time constant of the headset-yaw low-pass filter [s].
         waist_below_head_m: height of the synthesised waist below the headset [m].
@@ -127,6 +152,7 @@ class WebXRConfig:
     hard_max_frame_bytes: int = 1 << 20
     hello_timeout_s: float = 5.0
     allow_takeover: bool = True
+    token: str | None = field(default=None, repr=False)
     torso_yaw_source: Literal["hold", "headset_yaw_filtered"] = "hold"
     torso_yaw_time_constant_s: float = 1.0
     waist_below_head_m: float = 0.6
@@ -150,6 +176,14 @@ class WebXRConfig:
         require_positive(self, ("hello_timeout_s", "status_rate_hz", "status_max_rate_hz"))
         if self.torso_yaw_time_constant_s < 0:
             raise ConfigError("torso_yaw_time_constant_s", "must be >= 0 [s]")
+        if self.token is not None and not (
+            isinstance(self.token, str) and TOKEN_PATTERN.fullmatch(self.token)
+        ):
+            raise ConfigError(
+                "token",
+                "must be 16..128 URL-safe characters (A-Z, a-z, 0-9, '-', '_'); "
+                "leave it unset for a fresh token at each start",
+            )
 
 
 @dataclass
@@ -162,11 +196,36 @@ class _Owner:
     last_seq: int = -1
 
 
+class _WarningLimiter:
+    """Logs a warning at most once per ``period_s`` [s]; the next one says how many it dropped.
+
+    Refusals come from the network: a client retrying in a loop must not flood the log.
+    Used from the server's event loop thread only.
+    """
+
+    def __init__(self, period_s: float) -> None:
+        self.period_s = period_s
+        self._last = -math.inf
+        self._dropped = 0
+
+    def warning(self, msg: str, *args: object) -> None:
+        now = time.monotonic()
+        if now - self._last < self.period_s:
+            self._dropped += 1
+            return
+        if self._dropped:
+            msg += " (and %d more like it, not logged, since the previous one %.1f s ago)"
+            args = (*args, self._dropped, now - self._last)
+        self._last, self._dropped = now, 0
+        log.warning(msg, *args)
+
+
 class WebXRSource(TrackerSource):
     """Serves the WebXR page and turns the owner page's frames into :class:`RawTrackerSample`."""
 
     def __init__(self, config: WebXRConfig) -> None:
         self.config = config
+        self._token = config.token if config.token is not None else secrets.token_urlsafe(16)
         self._samples = LatestSample()
         self._seq = 0
         self._thread: threading.Thread | None = None
@@ -185,7 +244,13 @@ class WebXRSource(TrackerSource):
         self._stats_lock = threading.Lock()
         self.rejected: dict[str, int] = {}
         self.refused = 0
+        self.refused_no_origin = 0
+        self.refused_cross_origin = 0
+        self.refused_token = 0
+        self.refused_takeovers = 0
         self.takeovers = 0
+        self._origin_warnings = _WarningLimiter(WARNING_PERIOD_S)
+        self._token_warnings = _WarningLimiter(WARNING_PERIOD_S)
         self.frames = 0
         self.last_error = ""
         self.last_rtt_ms: float | None = None
@@ -199,11 +264,18 @@ class WebXRSource(TrackerSource):
 
     @property
     def url(self) -> str:
+        """The page's address, without the token (as in :meth:`status`)."""
         scheme = "https" if self.config.certfile else "http"
         host = (
             "localhost" if self.config.host in ("0.0.0.0", "127.0.0.1", "::") else self.config.host
         )
         return f"{scheme}://{host}:{self._port}/"
+
+    @property
+    def operator_url(self) -> str:
+        """The URL to open on the headset: :attr:`url` with the session token in its fragment
+        (``#token=...``; a browser never sends the fragment in an HTTP request)."""
+        return f"{self.url}#token={self._token}"
 
     def open(self) -> None:
         if self._thread is not None:
@@ -225,7 +297,12 @@ class WebXRSource(TrackerSource):
             raise TrackerSourceError(
                 f"webxr: cannot listen on {self.config.host}:{self.config.port}: {err}"
             ) from err
-        log.info("WebXR page at %s (WebSocket %s)", self.url, WS_PATH)
+        _url_log.info(
+            "WebXR operator page: open %s on the headset (WebSocket %s; the #token part is the "
+            "session credential)",
+            self.operator_url,
+            WS_PATH,
+        )
 
     def read(self, timeout_s: float) -> RawTrackerSample | None:
         return self._samples.read(timeout_s)
@@ -263,6 +340,10 @@ class WebXRSource(TrackerSource):
                 "rtt_ms": self.last_rtt_ms,
                 "rejected": dict(self.rejected),
                 "refused": self.refused,
+                "refused_no_origin": self.refused_no_origin,
+                "refused_cross_origin": self.refused_cross_origin,
+                "refused_token": self.refused_token,
+                "refused_takeovers": self.refused_takeovers,
                 "takeovers": self.takeovers,
                 "superseded": self._samples.superseded,
                 "last_error": self.last_error,
@@ -353,13 +434,38 @@ class WebXRSource(TrackerSource):
         if is_upgrade:
             if path != WS_PATH:
                 return conn.respond(http.HTTPStatus.NOT_FOUND, f"WebSocket is at {WS_PATH}\n")
-            origin = request.headers.get("Origin")
-            host = request.headers.get("Host", "")
-            if origin is not None and origin.split("://", 1)[-1] != host:
-                log.warning("refused cross-origin WebSocket from %s (host %s)", origin, host)
-                return conn.respond(http.HTTPStatus.FORBIDDEN, "cross-origin WebSocket refused\n")
-            return None
+            return self._check_origin(conn, request)
         return self._static(path)
+
+    def _check_origin(self, conn: ServerConnection, request: Request) -> Response | None:
+        """403 for an upgrade without an ``Origin`` (browsers always send one) or from another
+        origin (a different web page the headset visits); None lets the upgrade through."""
+        origin = request.headers.get("Origin")
+        host = request.headers.get("Host", "")
+        if origin is None:
+            with self._stats_lock:
+                self.refused_no_origin += 1
+            self._origin_warnings.warning(
+                "refused WebSocket from %s: no Origin header (not a browser page)", _peer(conn)
+            )
+            return conn.respond(
+                http.HTTPStatus.FORBIDDEN,
+                "WebSocket refused: no Origin header; connect from the operator page\n",
+            )
+        if origin.split("://", 1)[-1] != host:
+            with self._stats_lock:
+                self.refused_cross_origin += 1
+            self._origin_warnings.warning(
+                "refused cross-origin WebSocket from %s (origin %s, host %s)",
+                _peer(conn),
+                origin[:128],
+                host[:128],
+            )
+            return conn.respond(
+                http.HTTPStatus.FORBIDDEN,
+                "WebSocket refused: cross-origin; connect from the operator page\n",
+            )
+        return None
 
     def _static(self, path: str) -> Response:
         rel = "index.html" if path in ("", "/") else path.lstrip("/")
@@ -390,6 +496,9 @@ class WebXRSource(TrackerSource):
             await _send(conn, reply("error", code=exc.code, detail=exc.detail, count=1))
             await conn.close(CLOSE_NO_HELLO, "first frame must be a valid hello")
             return
+        if not self._token_matches(hello.token):
+            await self._refuse_token(conn, peer, hello)
+            return
         owner: _Owner | None = None
         try:
             owner = await self._claim(conn, peer, hello)
@@ -400,6 +509,35 @@ class WebXRSource(TrackerSource):
                 self._owner = None
                 self._yaw_filter.reset()
                 log.info("WebXR page %s disconnected (session %s)", peer, owner.session)
+
+    def _token_matches(self, token: str) -> bool:
+        """Constant-time comparison with the session token (any string, even a lone surrogate)."""
+        return hmac.compare_digest(
+            token.encode("utf-8", "surrogatepass"), self._token.encode("utf-8")
+        )
+
+    async def _refuse_token(self, conn: ServerConnection, peer: str, hello: Hello) -> None:
+        """Refuse a hello without the right token: say what is missing, never the token, and
+        nothing about the session (its owner) either."""
+        what = "takeover" if hello.takeover else "connection"
+        if hello.token:
+            code = "token_wrong"
+            problem = "the session token in this page's URL is not this gateway's (restarted?)"
+        else:
+            code = "token_missing"
+            problem = "this page's URL has no session token"
+        reason = (
+            f"{what} refused: {problem}; open the operator URL the gateway printed at start "
+            "(it ends in #token=...)"
+        )
+        with self._stats_lock:
+            if hello.takeover:
+                self.refused_takeovers += 1
+            else:
+                self.refused_token += 1
+        self._token_warnings.warning("refused WebXR %s from %s: %s", what, peer, code)
+        await _send(conn, reply("refused", code=code, reason=reason))
+        await conn.close(CLOSE_UNAUTHORIZED, "session token missing or wrong")
 
     async def _claim(self, conn: ServerConnection, peer: str, hello: Hello) -> _Owner | None:
         current = self._owner
@@ -414,11 +552,12 @@ class WebXRSource(TrackerSource):
                     if self.config.allow_takeover
                     else "takeover is disabled in the gateway config"
                 )
+                code = "owned" if self.config.allow_takeover else "takeover_disabled"
                 reason = (
                     f"another operator page ({current.peer}) owns the session since {since}; {how}"
                 )
                 log.warning("refused WebXR page %s: %s", peer, reason)
-                await _send(conn, reply("refused", reason=reason, owner=current.peer))
+                await _send(conn, reply("refused", code=code, reason=reason, owner=current.peer))
                 await conn.close(CLOSE_REFUSED, "session owned by another page")
                 return None
             took_over_from = current.peer

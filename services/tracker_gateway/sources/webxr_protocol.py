@@ -10,7 +10,11 @@ Page -> gateway:
 ``hello`` (first frame of a connection; claims the session)::
 
     {"v": 1, "type": "hello", "client": "astro-teleop-webxr/1", "takeover": false,
-     "user_agent": "..."}
+     "token": "...", "user_agent": "..."}
+
+``token`` is the gateway's session token, which the page reads from its own URL
+(``#token=...``, the URL the gateway prints at start); a hello without the right token is
+refused, takeover or not (see ``webxr.py``).
 
 ``pose`` (once per XR animation frame, i.e. at the headset's display rate)::
 
@@ -26,7 +30,8 @@ Page -> gateway:
 
 ``ping``: ``{"v": 1, "type": "ping", "id": 7, "t_ms": ...}``, answered at once by ``pong``.
 
-Gateway -> page: ``welcome`` (session granted), ``refused`` (another page owns the session),
+Gateway -> page: ``welcome`` (session granted), ``refused`` (``code`` one of
+:data:`REFUSAL_CODES`: no or a wrong token, another page owns the session, takeover disabled),
 ``taken_over`` (this page was replaced by an explicit takeover), ``error`` (a frame was
 rejected: ``code`` one of :data:`ERROR_CODES`, ``detail``, ``count``), ``pong`` and ``status``
 (the gateway's state for the in-headset display, pushed at a few Hz and on change).
@@ -58,6 +63,10 @@ ERROR_CODES = (
     "out_of_order",
     "not_owner",
 )
+REFUSAL_CODES = ("token_missing", "token_wrong", "owned", "takeover_disabled")
+"""``code`` of a ``refused`` reply: why the hello did not get the session."""
+MAX_TOKEN_CHARS = 256
+"""Longer ``hello.token`` strings are invalid frames (a real token is 16..128 characters)."""
 WEBXR_TRACKERS = ("head", "left", "right")
 SIDES: tuple[Side, Side] = ("left", "right")
 MAX_POSITION_M = 100.0
@@ -77,8 +86,11 @@ class ProtocolError(ValueError):
 
 @dataclass
 class Hello:
+    """A validated ``hello``; ``token`` is ``""`` when the page sent none."""
+
     client: str
     takeover: bool = False
+    token: str = field(default="", repr=False)
     user_agent: str = ""
 
 
@@ -185,13 +197,14 @@ def _vec(v: Any, n: int, where: str, bound: float) -> list[float]:
 
 
 def _parse_hello(obj: dict[str, Any]) -> Hello:
-    _keys(obj, {"v", "type", "client"}, {"takeover", "user_agent"}, "hello")
+    _keys(obj, {"v", "type", "client"}, {"takeover", "token", "user_agent"}, "hello")
     takeover = obj.get("takeover", False)
     if not isinstance(takeover, bool):
         raise ProtocolError("invalid", "hello.takeover: expected true or false")
     return Hello(
         client=_str(obj["client"], "hello.client", 64),
         takeover=takeover,
+        token=_str(obj.get("token", ""), "hello.token", MAX_TOKEN_CHARS),
         user_agent=_str(obj.get("user_agent", ""), "hello.user_agent", 512),
     )
 

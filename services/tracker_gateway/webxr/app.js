@@ -58,7 +58,8 @@ function render() {
   const lines = statusLines();
   $("status").textContent = lines.join("\n");
   const s = page.link.state;
-  $("takeover").hidden = !(s.refused || s.takenOverBy);
+  // A takeover helps only against another page; not without the token or when disabled.
+  $("takeover").hidden = !((s.refused && s.refusedCode === "owned") || s.takenOverBy);
   const g = (s.status && s.status.gateway) || {};
   const accent = !s.connected ? "#c0392b" : g.enabled ? "#27ae60" : "#f39c12";
   if (page.hud) page.hud.setLines(lines, accent);

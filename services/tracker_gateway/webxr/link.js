@@ -1,5 +1,6 @@
 // The page's side of the WebSocket protocol v1 (see webxr_protocol.py / docs/webxr.md).
-// One Link per page: connects to /ws on the page's own origin, says hello, answers status,
+// One Link per page: connects to /ws on the page's own origin, says hello with the session
+// token from the page's URL (#token=..., the URL the gateway prints at start), answers status,
 // measures the round trip with pings, and reconnects unless it was refused or taken over.
 
 export const PROTOCOL_VERSION = 1;
@@ -12,7 +13,7 @@ export class Link {
     this.onChange = onChange;
     this.ws = null;
     this.state = {
-      connected: false, session: "", refused: "", takenOverBy: "", lastError: "",
+      connected: false, session: "", refused: "", refusedCode: "", takenOverBy: "", lastError: "",
       errors: 0, rttMs: null, status: null, sent: 0, skipped: 0,
     };
     this.seq = 0;
@@ -26,17 +27,27 @@ export class Link {
     return `${scheme}//${location.host}/ws`;
   }
 
+  // The session token from the page's URL fragment ("" if absent: the gateway then refuses
+  // the hello saying so). The fragment is never sent in an HTTP request.
+  token() {
+    return new URLSearchParams(location.hash.replace(/^#/, "")).get("token") || "";
+  }
+
   connect(takeover = false) {
     this.takeover = takeover;
     this.state.refused = "";
+    this.state.refusedCode = "";
     this.state.takenOverBy = "";
     const ws = new WebSocket(this.url());
     this.ws = ws;
     ws.onopen = () => {
-      ws.send(JSON.stringify({
+      const hello = {
         v: PROTOCOL_VERSION, type: "hello", client: CLIENT, takeover,
         user_agent: navigator.userAgent.slice(0, 512),
-      }));
+      };
+      const token = this.token();
+      if (token) hello.token = token;
+      ws.send(JSON.stringify(hello));
     };
     ws.onmessage = (ev) => this.onMessage(ev.data);
     ws.onclose = (ev) => {
@@ -64,7 +75,10 @@ export class Link {
         break;
       case "status": this.state.status = msg; break;
       case "pong": this.state.rttMs = performance.now() - msg.t_ms; break;
-      case "refused": this.state.refused = msg.reason; break;
+      case "refused":
+        this.state.refused = msg.reason;
+        this.state.refusedCode = msg.code || "";
+        break;
       case "taken_over": this.state.takenOverBy = msg.by; break;
       case "error":
         this.state.errors += msg.count;
