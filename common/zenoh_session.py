@@ -1,9 +1,11 @@
 """Zenoh session configuration shared by every service: typed config, CLI flags, opening.
 
 Defaults are safe for a single machine and for containers: multicast scouting is off and every
-link is an explicit endpoint. ``config_file`` passes a full Zenoh JSON5 config through (the place
-for TLS/mTLS certificates, user/password and access control); the typed fields are then applied
-on top of it, so a flag always wins over the file.
+link is an explicit endpoint. Memory is bounded against outside clients: Zenoh drops any message
+larger than ``max_message_bytes`` while reassembling it (before it reaches Python), and shared
+memory is off, so no local sender can map its pool into this process. ``config_file`` passes a
+full Zenoh JSON5 config through (the place for TLS/mTLS certificates, user/password and access
+control); the typed fields are then applied on top of it, so a flag always wins over the file.
 """
 
 from __future__ import annotations
@@ -16,11 +18,19 @@ from typing import Literal
 
 import zenoh
 
+from astro_teleop.common.config import ConfigError
+from astro_teleop.common.messages import MAX_MESSAGE_BYTES
 from astro_teleop.common.startup import StartupError
 
 ZenohMode = Literal["peer", "client", "router"]
 
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
+ZENOH_HEADER_ALLOWANCE_BYTES = 64 * 1024
+"""Room for Zenoh's own framing (key expression, extensions) above a payload [bytes]."""
+DEFAULT_MAX_MESSAGE_BYTES = MAX_MESSAGE_BYTES + ZENOH_HEADER_ALLOWANCE_BYTES
+"""Zenoh's cap on a whole message: every payload ``decode()`` accepts fits under it [bytes]."""
+ZENOH_BATCH_BYTES = 65_535
+"""Zenoh's largest batch: smaller messages are never fragmented, so never capped [bytes]."""
 
 
 @dataclass
@@ -38,6 +48,19 @@ class ZenohConfig:
         config_file: a Zenoh JSON5 config file used as the base (security settings live there).
         lease_ms: transport lease; a silent peer is declared gone after it [ms].
         connect_retry_max_ms: maximum back-off between reconnection attempts [ms].
+        max_message_bytes: Zenoh drops a received message larger than this while reassembling
+            its fragments, before it takes memory or reaches Python
+            (``transport/link/rx/max_message_size``; Zenoh's default, 1 GiB, let outside
+            sessions sending 9 MB messages grow every process for good, see
+            ``benchmarks/bench_rss.py``). Default: :data:`MAX_MESSAGE_BYTES` of payload plus
+            64 KiB for Zenoh's headers, so every payload ``decode()`` accepts arrives [bytes];
+            at least one batch (65 535 B: smaller messages are not fragmented, never capped).
+        shared_memory: announce Zenoh's shared-memory transport to local peers
+            (``transport/shared_memory/enabled``). Off by default: with it, a process here
+            that receives or forwards a large message of a local sender maps that sender's
+            pool (16 MiB by default), whatever ``max_message_bytes``, and keeps it mapped
+            after the sender left (~17 MB of RSS per sending session). Our messages are a few
+            kB and take the network path.
     """
 
     mode: ZenohMode = "peer"
@@ -47,6 +70,16 @@ class ZenohConfig:
     config_file: str = ""
     lease_ms: int = 2000
     connect_retry_max_ms: int = 500
+    max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES
+    shared_memory: bool = False
+
+    def __post_init__(self) -> None:
+        if self.max_message_bytes < ZENOH_BATCH_BYTES:
+            raise ConfigError(
+                "max_message_bytes",
+                f"must be >= {ZENOH_BATCH_BYTES} (one Zenoh batch; smaller messages are never "
+                f"fragmented, so a lower cap would not apply), got {self.max_message_bytes}",
+            )
 
 
 def build_zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
@@ -67,6 +100,8 @@ def build_zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
         "period_increase_factor": 2,
     }
     conf.insert_json5("connect/retry", json.dumps(retry))
+    conf.insert_json5("transport/link/rx/max_message_size", json.dumps(cfg.max_message_bytes))
+    conf.insert_json5("transport/shared_memory/enabled", json.dumps(cfg.shared_memory))
     return conf
 
 
