@@ -4,7 +4,7 @@ The legit chain runs as processes (router in this process, gateway, IK server, b
 operator holding still (deadman released), so the robot must not move. The test then publishes
 what an outside client can, over loopback Zenoh with msgpack, and asserts on the real
 ``joint_state`` that nothing moved and on ``diagnostics`` that each rejection was counted with
-its reason. Rows of issue 8's table; the schema and timestamp rows are not covered yet.
+its reason. Rows of issue 8's table (the WebXR, flood and memory rows have their own tests).
 """
 
 from __future__ import annotations
@@ -17,6 +17,7 @@ from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import msgpack
 import numpy as np
 import pytest
 from netutil import loopback_router, peer_config
@@ -24,6 +25,7 @@ from stackutil import CLI, interrupt_and_wait, spawn
 
 from astro_teleop.common.keys import Keys
 from astro_teleop.common.messages import (
+    ControllerInput,
     Diagnostics,
     DropCounter,
     GraspCommand,
@@ -98,6 +100,15 @@ class Stack:
         assert self.watch.wait(lambda: self.watch.diags.get(service) is not before)
         with self.watch.lock:
             return self.watch.diags[service]
+
+    def operator_frame(self) -> TrackerFrame:
+        """The real gateway's latest frame (the first run heard), not what others publish."""
+        with self.watch.lock:
+            first = self.watch.frames[0].header
+            run = (first.source, first.run_id)
+            return next(
+                f for f in reversed(self.watch.frames) if (f.header.source, f.header.run_id) == run
+            )
 
     def robot_states(self) -> list[JointState]:
         """The real bridge's states (the first run heard), not what others publish."""
@@ -253,6 +264,7 @@ def test_a_sequence_jump_with_the_ik_s_own_run_neither_moves_nor_locks_out(
     h = legit.header  # type: ignore[attr-defined]
     q = _target(stack)
     before = stack.counter("bridge", "command_seq_jump")
+    before_refused = before + stack.counter("bridge", "command_stale")
     applied0 = stack.counter("bridge", "commands_applied")
     moved = stack.attack(
         lambda i: stack.put(
@@ -261,14 +273,21 @@ def test_a_sequence_jump_with_the_ik_s_own_run_neither_moves_nor_locks_out(
     )
     assert moved < MOVED_RAD
     d = stack.fresh_diag("bridge")
-    assert d.counters["command_seq_jump"] - before > 100
+    # Each forged command is refused: as a jump, or (on a loaded machine) first as stale.
+    refused = d.counters["command_seq_jump"] + d.counters["command_stale"]
+    assert refused - before_refused > 200
+    assert d.counters["command_seq_jump"] - before > 25
     # The real IK's commands are still followed.
     assert d.counters["commands_applied"] > applied0 + 50
     assert stack.robot_states()[-1].mode == "following"
 
 
-def _frame(st: Stack, source: str, run_id: int, seq: int, dx: float) -> TrackerFrame:
-    legit = st.legit(st.watch.frames)
+def _frame(
+    st: Stack, source: str, run_id: int, seq: int, dx: float, base: TrackerFrame | None = None
+) -> TrackerFrame:
+    """A forged frame: ``base`` (default: the operator's latest) with the trackers moved by
+    ``dx`` [m] and the deadman pressed."""
+    legit = base or st.operator_frame()
     t = now_ns()
     trackers = []
     for tp in legit.trackers:  # type: ignore[attr-defined]
@@ -282,18 +301,20 @@ def _frame(st: Stack, source: str, run_id: int, seq: int, dx: float) -> TrackerF
                 sensed_ns=t,
             )
         )
-    op = legit.operator  # type: ignore[attr-defined]
     enabled = OperatorState(
         enabled=True,
         engaged_sets=["left_arm", "right_arm", "head", "torso"],
-        grasps=list(op.grasps),
+        grasps=[GraspIntent("left", "power", 0.0), GraspIntent("right", "power", 0.0)],
         hand_lock=False,
         calibrated=True,
     )
     return TrackerFrame(
         header=_header(source, run_id, seq),
         trackers=trackers,
-        controllers=list(legit.controllers),  # type: ignore[attr-defined]
+        controllers=[
+            ControllerInput("left", "quest_touch"),
+            ControllerInput("right", "quest_touch"),
+        ],
         operator=enabled,
         frame="robot_base",
     )
@@ -311,8 +332,7 @@ def test_a_second_operator_is_refused_by_the_ik(stack: Stack) -> None:
 
 
 def test_a_tracker_sequence_jump_does_not_lock_the_operator_out(stack: Stack) -> None:
-    legit = stack.legit(stack.watch.frames)
-    h = legit.header  # type: ignore[attr-defined]
+    h = stack.operator_frame().header
     before = stack.counter("ik", "dropped_seq_jump")
     moved = stack.attack(
         lambda i: stack.put(stack.keys.trackers, _frame(stack, h.source, h.run_id, 2**62 + i, 0.0))
@@ -356,3 +376,111 @@ def test_a_grasp_command_from_another_source_is_refused(stack: Stack) -> None:
     closures = [g.closure for s in stack.robot_states()[-200:] for g in s.grasps]
     assert max(closures) < 0.01, "an outside client closed the hands"
     assert stack.fresh_diag("bridge").counters["grasp_not_commander"] - before > 100
+
+
+def _operator_attack(st: Stack, mutate, reason: str) -> None:  # type: ignore[no-untyped-def]
+    """Frames in the operator's own run (source, run_id, next seqs), deadman pressed and the
+    hands moving, each mutated by ``mutate(wire_map)``: none may move the robot, every one is
+    counted under ``rejected_<reason>``, and the operator's own frames are not locked out."""
+    base = st.operator_frame()  # taken once: the forged frames also reach the watcher
+    h = base.header
+    before = st.fresh_diag("ik").counters
+
+    def send(i: int) -> None:
+        forged = _frame(st, h.source, h.run_id, h.seq + 1 + i, 0.01 * min(i, 20), base)
+        d = msgpack.unpackb(encode(forged))
+        mutate(d)
+        st.session.put(st.keys.trackers, msgpack.packb(d))  # type: ignore[attr-defined]
+
+    moved = st.attack(send)
+    assert moved < MOVED_RAD, f"the robot moved by {moved:.3f} rad"
+    after = st.fresh_diag("ik").counters
+    key = f"rejected_{reason}"
+    assert after.get(key, 0) - before.get(key, 0) > 100, f"{key} not counted: {before} {after}"
+    assert after.get("dropped_out_of_order", 0) - before.get("dropped_out_of_order", 0) < 10
+
+
+SECOND_NS = 1_000_000_000
+
+
+def _restamp(offset_ns: int | None):  # type: ignore[no-untyped-def]
+    def mutate(d: dict) -> None:
+        t = 0 if offset_ns is None else now_ns() + offset_ns
+        d["header"]["stamp_ns"] = d["header"]["origin_ns"] = t
+        for tp in d["trackers"]:
+            tp["sensed_ns"] = t
+
+    return mutate
+
+
+@pytest.mark.parametrize(
+    ("offset_ns", "reason"),
+    [(-SECOND_NS, "too_old"), (SECOND_NS, "from_the_future"), (None, "too_old")],
+    ids=["1s_old", "1s_ahead", "zero"],
+)
+def test_tracker_frames_with_bad_stamps_are_refused(
+    stack: Stack, offset_ns: int | None, reason: str
+) -> None:
+    _operator_attack(stack, _restamp(offset_ns), reason)
+
+
+def _drop(*path: str):  # type: ignore[no-untyped-def]
+    def mutate(d: dict) -> None:
+        node = d
+        for part in path[:-1]:
+            node = node[part]
+            if isinstance(node, list):
+                node = node[0]
+        del node[path[-1]]
+
+    return mutate
+
+
+def _set(value: object, *path: str):  # type: ignore[no-untyped-def]
+    def mutate(d: dict) -> None:
+        node = d
+        for part in path[:-1]:
+            node = node[part]
+            if isinstance(node, list):
+                node = node[0]
+        node[path[-1]] = value
+
+    return mutate
+
+
+SCHEMA_ROWS = {
+    "no_frame": (_drop("frame"), "missing_field"),
+    "no_controllers": (_drop("controllers"), "missing_field"),
+    "no_operator_grasps": (_drop("operator", "grasps"), "missing_field"),
+    "no_operator_hand_lock": (_drop("operator", "hand_lock"), "missing_field"),
+    "no_header_origin_ns": (_drop("header", "origin_ns"), "missing_field"),
+    "no_tracker_valid": (_drop("trackers", "valid"), "missing_field"),
+    "no_tracker_sensed_ns": (_drop("trackers", "sensed_ns"), "missing_field"),
+    "no_controller_layout": (_drop("controllers", "layout"), "missing_field"),
+    "schema_1.0": (_set(1.0, "schema"), "wrong_schema"),
+    "schema_true": (_set(True, "schema"), "wrong_schema"),
+    "frame_world": (_set("world", "frame"), "unknown_value"),
+    "unknown_engaged_set": (
+        _set(["left_arm", "tail"], "operator", "engaged_sets"),
+        "unknown_value",
+    ),
+    "unknown_grasp_type": (_set("lasso", "operator", "grasps", "grasp_type"), "unknown_grasp_type"),
+    "quaternion_1111": (
+        _set([1.0, 1.0, 1.0, 1.0], "trackers", "pose", "orientation_xyzw"),
+        "quaternion_not_unit",
+    ),
+    "quaternion_zero": (
+        _set([0.0, 0.0, 0.0, 0.0], "trackers", "pose", "orientation_xyzw"),
+        "quaternion_zero",
+    ),
+    "position_1e6_m": (
+        _set([1e6, 0.0, 0.0], "trackers", "pose", "position_m"),
+        "position_out_of_range",
+    ),
+}
+
+
+@pytest.mark.parametrize("row", sorted(SCHEMA_ROWS))
+def test_tracker_frames_off_the_schema_are_refused_by_reason(stack: Stack, row: str) -> None:
+    mutate, reason = SCHEMA_ROWS[row]
+    _operator_attack(stack, mutate, reason)

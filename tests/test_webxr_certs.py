@@ -16,10 +16,13 @@ import pytest
 from cryptography import x509
 from cryptography.x509.verification import PolicyBuilder, Store, VerificationError
 from websockets.asyncio.client import connect
+from websockets.typing import Origin
 
 from astro_teleop.services.tracker_gateway import certs
 from astro_teleop.services.tracker_gateway.sources.base import TrackerSourceError
 from astro_teleop.services.tracker_gateway.sources.webxr import WebXRConfig, WebXRSource
+
+TOKEN = "pytest-certs-token-0123456789"
 
 
 def run_cli(*argv: str) -> int:
@@ -83,6 +86,7 @@ def test_https_page_and_wss_with_the_generated_ca(cert_dir: Path) -> None:
         port=0,
         certfile=cert_dir / "server.pem",
         keyfile=cert_dir / "server-key.pem",
+        token=TOKEN,
     )
     trusting = ssl.create_default_context(cafile=str(cert_dir / "ca.pem"))
     with WebXRSource(cfg) as src:
@@ -91,8 +95,13 @@ def test_https_page_and_wss_with_the_generated_ca(cert_dir: Path) -> None:
             assert b"app.js" in r.read()
 
         async def client() -> dict:
-            async with connect(f"wss://127.0.0.1:{src.port}/ws", ssl=trusting) as ws:
-                await ws.send(json.dumps({"v": 1, "type": "hello", "client": "pytest"}))
+            async with connect(
+                f"wss://127.0.0.1:{src.port}/ws",
+                ssl=trusting,
+                origin=Origin(f"https://127.0.0.1:{src.port}"),
+            ) as ws:
+                hello = {"v": 1, "type": "hello", "client": "pytest", "token": TOKEN}
+                await ws.send(json.dumps(hello))
                 return json.loads(await asyncio.wait_for(ws.recv(), 2.0))
 
         assert asyncio.run(client())["type"] == "welcome"
