@@ -343,6 +343,9 @@ class Diagnostics:
         counters: monotonic counters (``dropped_malformed``, ``ik_failures``, ...).
         values: current scalar readings (``min_distance_m``, ``active_pairs``...).
         status: short human-readable state.
+        leases: who holds each leased key this service consumes (``trackers`` at the IK,
+            ``joint_command`` at the bridge...): ``"<source> run <run_id>"`` or ``nobody``,
+            with the last refused run in parentheses.
     """
 
     TYPE: ClassVar[str] = "diagnostics"
@@ -353,6 +356,7 @@ class Diagnostics:
     counters: dict[str, int] = field(default_factory=dict)
     values: dict[str, float] = field(default_factory=dict)
     status: str = ""
+    leases: dict[str, str] = field(default_factory=dict)
 
 
 Message = TrackerFrame | JointState | JointCommand | GraspCommand | IkPreview | Diagnostics

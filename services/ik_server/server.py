@@ -34,12 +34,12 @@ from astro_teleop.common.messages import (
     TrackerFrame,
     now_ns,
 )
+from astro_teleop.common.node import Output, ServiceNode
 from astro_teleop.common.robot_model import RobotModel
 from astro_teleop.common.runtime import (
     Inbox,
     LatencyStats,
     LivelinessWatch,
-    Publisher,
     RateLoop,
     Received,
 )
@@ -140,6 +140,7 @@ class IkServer:
         self._last_tracker_seq = -1
         self.last_step = None
         self.ready = threading.Event()
+        self._node: ServiceNode | None = None
 
     def _check_frame(self, frame: TrackerFrame) -> None:
         """What the codec cannot know: the robot's grasp types, the sanity radius, the clock."""
@@ -195,79 +196,85 @@ class IkServer:
     # ------------------------------------------------------------------ main loop
     def run(self, session: zenoh.Session, stop: threading.Event) -> None:
         k = self.keys
-        source = f"ik/{self.config.network.instance}"
-        seq_cmd, seq_prev, seq_grasp, seq_diag = (SequenceCounter(source) for _ in range(4))
-        subs = [
-            session.declare_subscriber(k.trackers, self.trackers.on_sample),
-            session.declare_subscriber(k.joint_state, self.joint_state.on_sample),
-            session.liveliness().declare_subscriber(
-                k.all_alive, self.alive.on_sample, history=True
-            ),
-        ]
-        pub_cmd = Publisher(session, k.joint_command)
-        pub_grasp = Publisher(session, k.grasp_command)
-        pub_prev = Publisher(session, k.ik_preview, express=False)
-        pub_diag = Publisher(session, k.diagnostics("ik"), express=False)
-        token = session.liveliness().declare_token(k.alive("ik"))
-        loop = RateLoop(self.config.rate_hz, stop)
-        next_prev = next_diag = next_grasp = 0.0
-        last_grasps: list[GraspIntent] | None = None
+        with ServiceNode(
+            session, k, "ik", self.config.diagnostics_rate_hz, alive=self.alive
+        ) as node:
+            node.subscribe(k.trackers, self.trackers)
+            node.subscribe(k.joint_state, self.joint_state)
+            self._node = node
+            source = f"ik/{self.config.network.instance}"
+            self._serve(
+                stop,
+                Output(node.publisher(k.joint_command), SequenceCounter(source)),
+                Output(node.publisher(k.grasp_command), SequenceCounter(source)),
+                Output(node.publisher(k.ik_preview, express=False), SequenceCounter(source)),
+                SequenceCounter(source),
+            )
+
+    def _serve(
+        self,
+        stop: threading.Event,
+        commands: Output,
+        grasp_commands: Output,
+        previews: Output,
+        diag_seq: SequenceCounter,
+    ) -> None:
+        node = self._node
+        assert node is not None
+        node.announce()
         log.info(
-            "IK server for %s at %.0f Hz on %s", self.robot.config.name, self.config.rate_hz, k.root
+            "IK server for %s at %.0f Hz on %s",
+            self.robot.config.name,
+            self.config.rate_hz,
+            self.keys.root,
         )
-        try:
-            while not stop.is_set():
-                loop.tick()
-                t_start = now_ns()
-                frame_rec = self.trackers.latest()
-                frame = frame_rec.msg if frame_rec else None
-                if not self._sync_with_robot(t_start):
-                    continue
-                fresh = (
-                    frame_rec is not None
-                    and self._tracker_age_ns(frame_rec, t_start)
-                    < self.config.tracker_timeout_ms * 1e6
+        loop = RateLoop(self.config.rate_hz, stop)
+        next_prev = next_grasp = 0.0
+        last_grasps: list[GraspIntent] | None = None
+        while not stop.is_set():
+            loop.tick()
+            t_start = now_ns()
+            frame_rec = self.trackers.latest()
+            frame = frame_rec.msg if frame_rec else None
+            if not self._sync_with_robot(t_start):
+                continue
+            fresh = (
+                frame_rec is not None
+                and self._tracker_age_ns(frame_rec, t_start) < self.config.tracker_timeout_ms * 1e6
+            )
+            if frame_rec is not None and frame_rec.msg.header.seq != self._last_tracker_seq:
+                self._last_tracker_seq = frame_rec.msg.header.seq
+                self.latency.add_ns(
+                    "trackers->ik", frame_rec.msg.header.stamp_ns, frame_rec.received_ns
                 )
-                if frame_rec is not None and frame_rec.msg.header.seq != self._last_tracker_seq:
-                    self._last_tracker_seq = frame_rec.msg.header.seq
-                    self.latency.add_ns(
-                        "trackers->ik", frame_rec.msg.header.stamp_ns, frame_rec.received_ns
-                    )
-                    self.latency.add_ns(
-                        "sensed->ik", frame_rec.msg.header.origin_ns, frame_rec.received_ns
-                    )
-                step = self._step(frame, fresh)
-                t_done = now_ns()
-                origin = frame.header.origin_ns if (frame is not None and fresh) else t_done
-                pub_cmd.put(
-                    JointCommand(
-                        header=seq_cmd.next(origin_ns=origin),
-                        names=list(self.robot.joint_names),
-                        position_rad=self.q_cmd.tolist(),  # type: ignore[union-attr]
-                        velocity_rad_s=step.qdot.tolist(),
-                        source_seq=frame.header.seq if frame is not None else -1,
-                    )
+                self.latency.add_ns(
+                    "sensed->ik", frame_rec.msg.header.origin_ns, frame_rec.received_ns
                 )
-                self.latency.add_ns("ik_step", t_start, t_done)
-                now = time.monotonic()
-                grasps = self._grasps(frame)
-                if grasps is not None and (grasps != last_grasps or now >= next_grasp):
-                    pub_grasp.put(
-                        GraspCommand(header=seq_grasp.next(origin_ns=origin), grasps=grasps)
-                    )
-                    last_grasps, next_grasp = grasps, now + 1.0 / self.config.grasp_rate_hz
-                if now >= next_prev:
-                    pub_prev.put(self._preview(seq_prev, frame, step, origin))
-                    next_prev = now + 1.0 / self.config.preview_rate_hz
-                if now >= next_diag:
-                    pub_diag.put(self._diagnostics(seq_diag, loop.rate.hz))
-                    next_diag = now + 1.0 / self.config.diagnostics_rate_hz
-        finally:
-            token.undeclare()
-            for s in subs:
-                s.undeclare()
-            for p in (pub_cmd, pub_grasp, pub_prev, pub_diag):
-                p.undeclare()
+            step = self._step(frame, fresh)
+            t_done = now_ns()
+            origin = frame.header.origin_ns if (frame is not None and fresh) else t_done
+            commands.pub.put(
+                JointCommand(
+                    header=commands.seq.next(origin_ns=origin),
+                    names=list(self.robot.joint_names),
+                    position_rad=self.q_cmd.tolist(),  # type: ignore[union-attr]
+                    velocity_rad_s=step.qdot.tolist(),
+                    source_seq=frame.header.seq if frame is not None else -1,
+                )
+            )
+            self.latency.add_ns("ik_step", t_start, t_done)
+            now = time.monotonic()
+            grasps = self._grasps(frame)
+            if grasps is not None and (grasps != last_grasps or now >= next_grasp):
+                grasp_commands.pub.put(
+                    GraspCommand(header=grasp_commands.seq.next(origin_ns=origin), grasps=grasps)
+                )
+                last_grasps, next_grasp = grasps, now + 1.0 / self.config.grasp_rate_hz
+            if now >= next_prev:
+                previews.pub.put(self._preview(previews.seq, frame, step, origin))
+                next_prev = now + 1.0 / self.config.preview_rate_hz
+            if node.diagnostics_due():
+                node.diagnostics.put(self._diagnostics(diag_seq, loop.rate.hz))
 
     def _sync_with_robot(self, t_ns: int) -> bool:
         """Start from, or resynchronise on, the measured state; False while there is none."""
@@ -423,6 +430,7 @@ class IkServer:
             counters=counters,
             values=values,
             status=f"{status}; {leases}",
+            leases=self._node.leases() if self._node is not None else {},
         )
 
 

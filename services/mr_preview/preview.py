@@ -24,6 +24,7 @@ from astro_teleop.common.messages import (
     TrackerFrame,
     now_ns,
 )
+from astro_teleop.common.node import ServiceNode
 from astro_teleop.common.runtime import Inbox, LatencyStats, Publisher, RateLoop, Received
 from astro_teleop.common.startup import StartupError, require_free_tcp_port
 from astro_teleop.common.zenoh_session import open_session
@@ -122,19 +123,22 @@ class MrPreview:
         # viser would silently serve on the next free port: the operator would then look at
         # whatever else answers on this one.
         require_free_tcp_port(self.cfg.host, self.cfg.port, "preview")
-        with open_session(self.cfg.zenoh) as session:
-            subs = [
-                session.declare_subscriber(keys.joint_state, self.joint_state.on_sample),
-                session.declare_subscriber(keys.ik_preview, self.ik_preview.on_sample),
-                session.declare_subscriber(keys.trackers, self.trackers.on_sample),
-                session.declare_subscriber(keys.all_diagnostics, self.diagnostics.on_sample),
-            ]
-            token = session.liveliness().declare_token(keys.alive(SERVICE))
-            alive = session.liveliness().declare_subscriber(
-                keys.all_alive, self.status.on_liveliness, history=True
-            )
-            tracker_pub = Publisher(session, keys.trackers)
-            diag_pub = Publisher(session, keys.diagnostics(SERVICE), express=False)
+        with (
+            open_session(self.cfg.zenoh) as session,
+            ServiceNode(
+                session,
+                keys,
+                SERVICE,
+                self.cfg.diagnostics_rate_hz,
+                on_liveliness=self.status.on_liveliness,
+            ) as node,
+        ):
+            node.subscribe(keys.joint_state, self.joint_state)
+            node.subscribe(keys.ik_preview, self.ik_preview)
+            node.subscribe(keys.trackers, self.trackers)
+            node.subscribe(keys.all_diagnostics, self.diagnostics)
+            tracker_pub = node.publisher(keys.trackers)
+            node.announce()
             # Browsers open speculative connections that close before the handshake; the
             # websockets library logs each as an error with a traceback.
             logging.getLogger("websockets.server").setLevel(logging.CRITICAL)
@@ -158,27 +162,22 @@ class MrPreview:
                 publisher.start()
                 self.ready.set()
                 log.info("preview at %s", self.url)
-                self._render_loop(stop, diag_pub)
+                self._render_loop(stop, node)
             finally:
                 halt.set()
                 if publisher.is_alive():
                     publisher.join(timeout=1.0)
                 server.stop()
-                alive.undeclare()
-                token.undeclare()
-                for s in subs:
-                    s.undeclare()
 
     # ------------------------------------------------------------------ loops
 
-    def _render_loop(self, stop: threading.Event, diag_pub: Publisher) -> None:
+    def _render_loop(self, stop: threading.Event, node: ServiceNode) -> None:
         view = self.view
         if view is None:
             raise RuntimeError("view not built")
         loop = RateLoop(self.cfg.render_rate_hz, stop)
         status_period_s = 1.0 / self.cfg.status_rate_hz
-        diag_period_s = 1.0 / self.cfg.diagnostics_rate_hz
-        next_status = next_diag = time.perf_counter()
+        next_status = time.perf_counter()
         while not stop.is_set():
             js, ik, tr = self.joint_state.latest(), self.ik_preview.latest(), self.trackers.latest()
             t0 = time.perf_counter()
@@ -197,9 +196,8 @@ class MrPreview:
                 view.set_status(
                     self.status.markdown(now_ns(), js, ik, operator, self.cfg.stale_after_ms)
                 )
-            if now >= next_diag:
-                next_diag = now + diag_period_s
-                diag_pub.put(self._diagnostics(loop.rate.hz))
+            if node.diagnostics_due():
+                node.diagnostics.put(self._diagnostics(loop.rate.hz))
             loop.tick()
 
     def _virtual_loop(self, halt: threading.Event, pub: Publisher) -> None:

@@ -35,6 +35,7 @@ from astro_teleop.common.messages import (
     SequenceCounter,
     now_ns,
 )
+from astro_teleop.common.node import ServiceNode
 from astro_teleop.common.runtime import (
     Inbox,
     LatencyStats,
@@ -144,6 +145,7 @@ class RobotBridge:
         self._names = list(self.spec.joint_names)
         self._last_tick_ns: int | None = None
         self._wall_offset_ns = 0
+        self._node: ServiceNode | None = None
 
     # ------------------------------------------------------------------ running
 
@@ -163,52 +165,40 @@ class RobotBridge:
 
     def _serve(self, session: zenoh.Session, stop: threading.Event) -> None:
         keys = self.keys
-        subs = [
-            session.declare_subscriber(keys.joint_command, self.commands.on_sample),
-            session.declare_subscriber(keys.grasp_command, self.grasp_commands.on_sample),
-            session.liveliness().declare_subscriber(
-                keys.all_alive, self.alive.on_sample, history=True
-            ),
-        ]
-        token = session.liveliness().declare_token(keys.alive(SERVICE))
-        state_pub = Publisher(session, keys.joint_state)
-        diag_pub = Publisher(session, keys.diagnostics(SERVICE), express=False)
-        log.info(
-            "bridge up: driver %s, %d joints, %.0f Hz, watchdog %.0f ms, on %s",
-            self.driver.name,
-            self.spec.n,
-            self.config.rate_hz,
-            self.config.watchdog_timeout_ms,
-            keys.root,
-        )
-        try:
-            self._loop(stop, state_pub, diag_pub)
+        with ServiceNode(
+            session, keys, SERVICE, self.config.diagnostics_rate_hz, alive=self.alive
+        ) as node:
+            self._node = node
+            node.subscribe(keys.joint_command, self.commands)
+            node.subscribe(keys.grasp_command, self.grasp_commands)
+            state_pub = node.publisher(keys.joint_state)
+            node.announce()
+            log.info(
+                "bridge up: driver %s, %d joints, %.0f Hz, watchdog %.0f ms, on %s",
+                self.driver.name,
+                self.spec.n,
+                self.config.rate_hz,
+                self.config.watchdog_timeout_ms,
+                keys.root,
+            )
+            self._loop(stop, state_pub, node)
             self._brake_to_rest(state_pub)
             self.driver.hold()
             self.mode = "disconnected"
             self._publish_state(state_pub)
-            diag_pub.put(self.diagnostics())
-        finally:
-            for sub in subs:
-                sub.undeclare()
-            token.undeclare()
-            state_pub.undeclare()
-            diag_pub.undeclare()
+            node.diagnostics.put(self.diagnostics())
 
-    def _loop(self, stop: threading.Event, state_pub: Publisher, diag_pub: Publisher) -> None:
+    def _loop(self, stop: threading.Event, state_pub: Publisher, node: ServiceNode) -> None:
         loop = RateLoop(self.config.rate_hz, stop)
         self._rate = loop.rate
-        diag_period_s = 1.0 / self.config.diagnostics_rate_hz
-        next_diag = time.perf_counter() + diag_period_s
         while not stop.is_set():
             t0 = time.perf_counter()
             self.step(*self._clock())
             self._publish_state(state_pub)
             self.latency.add("tick", (time.perf_counter() - t0) * 1e3)
             self.started.set()
-            if t0 >= next_diag:
-                next_diag = t0 + diag_period_s
-                diag_pub.put(self.diagnostics())
+            if node.diagnostics_due():
+                node.diagnostics.put(self.diagnostics())
             self.counters["overruns"] += loop.tick()
 
     def _brake_to_rest(self, state_pub: Publisher) -> None:
@@ -407,6 +397,7 @@ class RobotBridge:
             counters=self.counter_snapshot(),
             values=values,
             status=self._status(),
+            leases=self._node.leases() if self._node is not None else {},
         )
 
     def _status(self) -> str:

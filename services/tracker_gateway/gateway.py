@@ -27,7 +27,8 @@ from astro_teleop.common.messages import (
     TrackerFrame,
     now_ns,
 )
-from astro_teleop.common.runtime import Inbox, LatencyStats, Publisher, RateMeter, Received
+from astro_teleop.common.node import ServiceNode
+from astro_teleop.common.runtime import Inbox, LatencyStats, RateMeter, Received
 from astro_teleop.common.zenoh_session import open_session
 from astro_teleop.services.tracker_gateway.calibration import (
     Calibration,
@@ -224,7 +225,9 @@ class TrackerGateway:
         }
         status_src: dict[str, Any] = self.source.status() if self.source is not None else {}
         for k, v in status_src.items():
-            if isinstance(v, bool | int | float) and not isinstance(v, str):
+            if k.startswith("refused_") and type(v) is int:
+                counters[f"source_{k}"] = v  # refusals are monotonic counters, like drops
+            elif isinstance(v, bool | int | float) and not isinstance(v, str):
                 values[f"source_{k}"] = float(v)
         age_s = (now_ns() - self._last_sample_ns) * 1e-9 if self._last_sample_ns else -1.0
         values["sample_age_s"] = age_s
@@ -273,13 +276,13 @@ class TrackerGateway:
             self.source = create_source(cfg.source.type, cfg.source.options)
         source = self.source
         diag_seq = SequenceCounter(self.seq.source)
-        diag_period_s = 1.0 / cfg.diagnostics_hz
-        with open_session(cfg.zenoh) as session:
-            token = session.liveliness().declare_token(self.keys.alive("gateway"))
-            pub = Publisher(session, self.keys.trackers)
-            pub_diag = Publisher(session, self.keys.diagnostics("gateway"), express=False)
-            robot_state: Inbox[JointState] = Inbox(JointState, self.drops)
-            sub_state = session.declare_subscriber(self.keys.joint_state, robot_state.on_sample)
+        with (
+            open_session(cfg.zenoh) as session,
+            ServiceNode(session, self.keys, "gateway", cfg.diagnostics_hz) as node,
+        ):
+            pub = node.publisher(self.keys.trackers)
+            robot_state = node.subscribe(self.keys.joint_state, Inbox(JointState, self.drops))
+            node.announce()
             recorder = TrackerRecorder(cfg.record, cfg.source.type) if cfg.record else None
             try:
                 with source:
@@ -287,7 +290,7 @@ class TrackerGateway:
                         "gateway: source %s, publishing on %s", cfg.source.type, self.keys.trackers
                     )
                     self.ready.set()
-                    next_diag = next_status = time.perf_counter()
+                    next_status = time.perf_counter()
                     while not stop.is_set():
                         sample = source.read(cfg.source.read_timeout_s)
                         if sample is not None:
@@ -308,16 +311,9 @@ class TrackerGateway:
                         if time.perf_counter() >= next_status:
                             source.set_status(self.operator_feedback(robot_state.latest()))
                             next_status = time.perf_counter() + 1.0 / OPERATOR_FEEDBACK_HZ
-                        if time.perf_counter() >= next_diag:
-                            pub_diag.put(self.diagnostics(diag_seq))
-                            next_diag += diag_period_s
-                            if next_diag < time.perf_counter():
-                                next_diag = time.perf_counter() + diag_period_s
+                        if node.diagnostics_due():
+                            node.diagnostics.put(self.diagnostics(diag_seq))
             finally:
                 if recorder is not None:
                     recorder.close()
-                sub_state.undeclare()
-                pub.undeclare()
-                pub_diag.undeclare()
-                token.undeclare()
         log.info("gateway stopped after %d frames", self.counters["frames"])
