@@ -222,6 +222,9 @@ def test_a_joint_command_from_another_source_is_refused(stack: Stack) -> None:
     d = stack.fresh_diag("bridge")
     assert d.counters["command_not_commander"] - before > 100
     assert "refused evil/0 run 7" in d.status
+    # Diagnostics name the holder of the lease (the preview shows them) and whom it refused.
+    ik = stack.legit(stack.watch.commands).header  # type: ignore[attr-defined]
+    assert d.leases["joint_command"] == f"{ik.source} run {ik.run_id} (refused evil/0 run 7)"
 
 
 def test_a_joint_command_claiming_the_ik_with_a_new_run_is_refused(stack: Stack) -> None:

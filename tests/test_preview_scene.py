@@ -264,6 +264,20 @@ def test_status_board_markdown() -> None:
     assert "warning" not in text
 
 
+def test_status_board_shows_who_holds_each_lease() -> None:
+    board = StatusBoard()
+    for service, leases in (
+        ("ik", {"trackers": "gateway/0 run 7", "joint_state": "bridge/0 run 9"}),
+        ("bridge", {"joint_command": "ik/0 run 3 (refused evil/0 run 1)"}),
+    ):
+        diag = Diagnostics(header=Header(), service=service, leases=leases)
+        board.on_diagnostics(Received(diag, 1_000_000_000))
+    text = board.markdown(1_100_000_000, None, None, None, 500.0)
+    assert "| bridge: `joint_command` | ik/0 run 3 (refused evil/0 run 1) |" in text
+    assert "| ik: `trackers` | gateway/0 run 7 |" in text
+    assert "| ik: `joint_state` | bridge/0 run 9 |" in text
+
+
 def test_status_board_warns_of_a_second_publisher() -> None:
     board = StatusBoard()
     diag = Diagnostics(

@@ -59,6 +59,7 @@ class StatusBoard:
                 lat.append(f"| {name}: {s.stage} | {s.p50_ms:.2f} | {s.p99_ms:.2f} |")
         if len(lat) > 3:
             lines += lat
+        lines += self._leases(diags)
         lines += self._warnings(diags)
         lines.append("")
         lines.append(f"**bridge mode:** {self._mode(now_ns, joint_state, stale_after_ms)}  ")
@@ -72,6 +73,16 @@ class StatusBoard:
             operator = ik_preview.msg.operator
         lines += self._operator(operator)
         return "\n".join(lines)
+
+    @staticmethod
+    def _leases(diags: dict[str, Received[Diagnostics]]) -> list[str]:
+        """Who commands what: the holder of each leased key, as each consumer reports it."""
+        rows = [
+            f"| {name}: `{key}` | {holder} |"
+            for name in sorted(diags)
+            for key, holder in sorted(diags[name].msg.leases.items())
+        ]
+        return ["", "| lease | held by |", "|---|---|", *rows] if rows else []
 
     @staticmethod
     def _warnings(diags: dict[str, Received[Diagnostics]]) -> list[str]:
