@@ -21,6 +21,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "preview": ("astro_teleop.services.mr_preview.main", "mixed-reality preview (viser, browser)"),
     "up": ("astro_teleop.services.launcher", "all four services in simulation on this machine"),
     "router": ("astro_teleop.services.router", "a Zenoh router in-process (no zenohd needed)"),
+    "robot": (
+        "astro_teleop.services.robot_info",
+        "what a robot config means: joints, operator joint sets, grasp types, pairs",
+    ),
     "health": ("astro_teleop.services.health", "is a service (or the router) healthy? exit 0/1"),
     "certs": (
         "astro_teleop.services.tracker_gateway.certs",
