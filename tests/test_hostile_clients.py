@@ -427,26 +427,26 @@ def test_tracker_frames_with_bad_stamps_are_refused(
     _operator_attack(stack, _restamp(offset_ns), reason)
 
 
+def _parent(d: dict, path: tuple[str, ...]) -> dict:
+    """The map holding ``path``'s last key (through the first item of any list on the way)."""
+    node: object = d
+    for part in path[:-1]:
+        node = node[part]  # type: ignore[index]
+        if isinstance(node, list):
+            node = node[0]
+    return node  # type: ignore[return-value]
+
+
 def _drop(*path: str):  # type: ignore[no-untyped-def]
     def mutate(d: dict) -> None:
-        node = d
-        for part in path[:-1]:
-            node = node[part]
-            if isinstance(node, list):
-                node = node[0]
-        del node[path[-1]]
+        del _parent(d, path)[path[-1]]
 
     return mutate
 
 
 def _set(value: object, *path: str):  # type: ignore[no-untyped-def]
     def mutate(d: dict) -> None:
-        node = d
-        for part in path[:-1]:
-            node = node[part]
-            if isinstance(node, list):
-                node = node[0]
-        node[path[-1]] = value
+        _parent(d, path)[path[-1]] = value
 
     return mutate
 
