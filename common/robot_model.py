@@ -181,7 +181,7 @@ class IkConfig:
     """QP backend: piqp's dense solver called directly, or ``qpsolvers.solve_qp(solver=piqp)``."""
     max_acceleration_rad_s2: float = 0.0
     """Joint acceleration limit of the commanded velocity [rad/s^2] (0: none). Match the
-    robot's (the bridge's ``accel_limit_rad_s2``), so the robot can follow what is commanded."""
+    robot's (``acceleration_limit_rad_s2``), so the robot can follow what is commanded."""
 
     def __post_init__(self) -> None:
         if self.max_acceleration_rad_s2 < 0.0:
@@ -217,6 +217,9 @@ class RobotConfig:
     """Grasp types the hands support."""
     velocity_limit_scale: float = 1.0
     """Fraction of the URDF velocity limits the IK may use."""
+    acceleration_limit_rad_s2: float = 10.0
+    """Joint acceleration limit of every setpoint the robot executes [rad/s^2]: the bridge's
+    limiter enforces it (the one key for it; ``ik.max_acceleration_rad_s2`` should match)."""
     package_dirs: list[Path] = field(default_factory=list)
     """Extra mesh search directories, relative to the TOML file (the URDF's folder is added)."""
     hand_lock_task: str = ""
@@ -226,6 +229,10 @@ class RobotConfig:
     ik: IkConfig = field(default_factory=IkConfig)
 
     def __post_init__(self) -> None:
+        if not self.acceleration_limit_rad_s2 > 0.0:
+            raise ConfigError(
+                "acceleration_limit_rad_s2", f"must be > 0, got {self.acceleration_limit_rad_s2}"
+            )
         if not 0.0 < self.velocity_limit_scale <= 1.0:
             raise ConfigError(
                 "velocity_limit_scale", f"must be in (0, 1], got {self.velocity_limit_scale}"
@@ -292,6 +299,8 @@ class RobotModel:
     """Upper position limits [rad]."""
     v_max: np.ndarray
     """Velocity limits [rad/s], URDF limits times ``velocity_limit_scale``."""
+    a_max: np.ndarray
+    """Acceleration limits [rad/s^2] (``acceleration_limit_rad_s2`` for every joint)."""
     base_placement: pin.SE3
     """Pose of the base frame in Pinocchio's world (``world_T_base``)."""
     collision_pairs: list[tuple[str, str]] = field(default_factory=list)
@@ -464,6 +473,7 @@ def _build(config: RobotConfig, config_path: Path) -> RobotModel:
         q_lower=q_lower,
         q_upper=q_upper,
         v_max=v_max,
+        a_max=np.full(len(joint_names), config.acceleration_limit_rad_s2),
         base_placement=base_placement,
         collision_pairs=names,
     )

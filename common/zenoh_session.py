@@ -31,6 +31,16 @@ DEFAULT_MAX_MESSAGE_BYTES = MAX_MESSAGE_BYTES + ZENOH_HEADER_ALLOWANCE_BYTES
 """Zenoh's cap on a whole message: every payload ``decode()`` accepts fits under it [bytes]."""
 ZENOH_BATCH_BYTES = 65_535
 """Zenoh's largest batch: smaller messages are never fragmented, so never capped [bytes]."""
+DEFAULT_INGRESS_MAX_RATE_HZ: dict[str, float] = {
+    "**/trackers": 1000.0,  # legit: one operator's frames, 90 Hz (a headset: <= 120 Hz)
+    "**/joint_state": 5000.0,  # legit: the bridge, 500 Hz
+    "**/joint_command": 5000.0,  # legit: the IK server, 250 Hz (<= 2000 Hz)
+    "**/grasp_command": 500.0,  # legit: 10 Hz, and at once on change (<= the tracker rate)
+    "**/ik/preview": 300.0,  # legit: 30 Hz
+    "**/diagnostics": 50.0,  # legit: 2 Hz per service
+}
+"""Default :attr:`ZenohConfig.ingress_max_rate_hz`: about 10x each key's legit rate [Hz]."""
+INGRESS_RULE_ID = "astro_teleop_ingress_max_rate"
 
 
 @dataclass
@@ -61,6 +71,16 @@ class ZenohConfig:
             pool (16 MiB by default), whatever ``max_message_bytes``, and keeps it mapped
             after the sender left (~17 MB of RSS per sending session). Our messages are a few
             kB and take the network path.
+        ingress_max_rate_hz: key expression -> the most messages per second let in on it from
+            any one link (Zenoh ``downsampling``, ingress, on ``put``) [Hz]. Each peer or client
+            session reaches this process over its own link, so a flooding session is cut to
+            this rate in Zenoh, before Python, while the legit publisher, on its own link,
+            keeps its full rate. A message arriving sooner than ``1 / rate`` after the last one
+            let in on the same link and rule is dropped: keep each rate well above the key's
+            legit rate (defaults: ~10x, :data:`DEFAULT_INGRESS_MAX_RATE_HZ`). Publishers whose
+            traffic a router forwards (client mode) share the router's link, hence its
+            budget, with whatever else it forwards. A table given here replaces the
+            defaults; empty: no limit.
     """
 
     mode: ZenohMode = "peer"
@@ -72,6 +92,9 @@ class ZenohConfig:
     connect_retry_max_ms: int = 500
     max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES
     shared_memory: bool = False
+    ingress_max_rate_hz: dict[str, float] = field(
+        default_factory=dict  # XP: experiment
+    )
 
     def __post_init__(self) -> None:
         if self.max_message_bytes < ZENOH_BATCH_BYTES:
@@ -80,6 +103,15 @@ class ZenohConfig:
                 f"must be >= {ZENOH_BATCH_BYTES} (one Zenoh batch; smaller messages are never "
                 f"fragmented, so a lower cap would not apply), got {self.max_message_bytes}",
             )
+        for key, rate_hz in self.ingress_max_rate_hz.items():
+            name = f"ingress_max_rate_hz.{key}"
+            if not rate_hz > 0.0:  # also NaN
+                raise ConfigError(name, f"must be > 0 Hz, got {rate_hz}")
+            try:
+                zenoh.KeyExpr(key)
+            except zenoh.ZError as exc:
+                reason = str(exc).split(" at /")[0]
+                raise ConfigError(name, f"not a Zenoh key expression: {reason}") from None
 
 
 def build_zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
@@ -102,6 +134,11 @@ def build_zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
     conf.insert_json5("connect/retry", json.dumps(retry))
     conf.insert_json5("transport/link/rx/max_message_size", json.dumps(cfg.max_message_bytes))
     conf.insert_json5("transport/shared_memory/enabled", json.dumps(cfg.shared_memory))
+    if cfg.ingress_max_rate_hz:
+        rules = [{"key_expr": k, "freq": r} for k, r in cfg.ingress_max_rate_hz.items()]
+        own = {"id": INGRESS_RULE_ID, "flows": ["ingress"], "messages": ["put"], "rules": rules}
+        kept = [d for d in json.loads(conf.get_json("downsampling")) if d.get("id") != own["id"]]
+        conf.insert_json5("downsampling", json.dumps([*kept, own]))
     return conf
 
 

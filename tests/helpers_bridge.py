@@ -185,7 +185,7 @@ def _bridge_rig(overrides: dict[str, Any] | None, spec: RobotSpec | None) -> Ite
     with loopback_router() as (_router, endpoint):
         data = {"zenoh": {"mode": "peer", "connect": [endpoint]}, **(overrides or {})}
         config = from_mapping(BridgeConfig, data)
-        spec = spec or astro_spec(config.accel_limit_rad_s2)
+        spec = spec or astro_spec()
         with open_session(peer_config(endpoint)) as session:
             keys = config.network.keys()
             states, diags = Probe(JointState), Probe(Diagnostics)

@@ -149,7 +149,11 @@ def _set(path: str, val: Any) -> Any:
 @pytest.mark.parametrize(
     ("edit", "key", "reason"),
     [
-        (_set("urdff", "x.urdf"), "urdff", "unknown key; valid keys: base_frame"),
+        (
+            _set("urdff", "x.urdf"),
+            "urdff",
+            "unknown key; valid keys: acceleration_limit_rad_s2, base_frame",
+        ),
         (_set("tasks.left_hand.type", "posee"), "tasks.left_hand.type", "valid choices: 'pose'"),
         (_set("tasks.left_hand.frame", "left_plam"), "tasks.left_hand.frame", "left_palm"),
         (_set("tasks.left_hand.joint_set", "arm"), "tasks.left_hand.joint_set", "left_arm"),

@@ -87,7 +87,7 @@ class RobotBridge:
         self.spec = (
             robot_model
             if isinstance(robot_model, RobotSpec)
-            else RobotSpec.from_robot_model(robot_model, config.accel_limit_rad_s2)
+            else RobotSpec.from_robot_model(robot_model)
         )
         self.keys = config.network.keys()
         self._session = session

@@ -37,7 +37,6 @@ class BridgeConfig(ServiceBase):
         rate_hz: control loop and ``joint_state`` publication rate [Hz].
         watchdog_timeout_ms: no valid joint command for this long -> brake to a hold [ms].
         max_command_age_ms: commands older than this at arrival are rejected as stale [ms].
-        accel_limit_rad_s2: acceleration limit of every joint's setpoint [rad/s^2].
         position_tolerance_rad: commands this far outside a position limit are still accepted
             (clipped to it) for numerical round-off; beyond, rejected [rad].
         grasp_timeout_ms: a grasp command older than this is not applied; hands keep their
@@ -50,7 +49,6 @@ class BridgeConfig(ServiceBase):
     rate_hz: float = 500.0
     watchdog_timeout_ms: float = 100.0
     max_command_age_ms: float = 50.0
-    accel_limit_rad_s2: float = 10.0
     position_tolerance_rad: float = 1e-6
     grasp_timeout_ms: float = 500.0
     diagnostics_rate_hz: float = 2.0
@@ -61,7 +59,6 @@ class BridgeConfig(ServiceBase):
             "rate_hz",
             "watchdog_timeout_ms",
             "max_command_age_ms",
-            "accel_limit_rad_s2",
             "grasp_timeout_ms",
             "diagnostics_rate_hz",
         ):

@@ -69,22 +69,28 @@ class RobotSpec:
         return len(self.joint_names)
 
     @classmethod
-    def from_robot_model(cls, robot: Any, accel_limit_rad_s2: float) -> RobotSpec:
+    def from_robot_model(cls, robot: Any, accel_limit_rad_s2: float | None = None) -> RobotSpec:
         """Build from a :class:`~astro_teleop.common.robot_model.RobotModel`.
 
         Args:
             robot: a loaded robot model (``joint_names``, ``q_lower``, ``q_upper``, ``v_max``,
-                ``q_neutral`` and ``config.grasp_types``).
-            accel_limit_rad_s2: acceleration limit applied to every joint [rad/s^2].
+                ``a_max``, ``q_neutral`` and ``config.grasp_types``).
+            accel_limit_rad_s2: acceleration limit of every joint instead of the robot
+                config's ``acceleration_limit_rad_s2`` [rad/s^2] (tests).
         """
         n = len(robot.joint_names)
+        a_max = (
+            np.asarray(robot.a_max, dtype=float)
+            if accel_limit_rad_s2 is None
+            else np.full(n, float(accel_limit_rad_s2))
+        )
         grasp_types = tuple(getattr(robot.config, "grasp_types", None) or ("power",))
         return cls(
             joint_names=tuple(robot.joint_names),
             q_lower=np.asarray(robot.q_lower, dtype=float),
             q_upper=np.asarray(robot.q_upper, dtype=float),
             v_max=np.asarray(robot.v_max, dtype=float),
-            a_max=np.full(n, float(accel_limit_rad_s2)),
+            a_max=a_max,
             q_neutral=np.asarray(robot.q_neutral, dtype=float),
             grasp_types=grasp_types,
         )
