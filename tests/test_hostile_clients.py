@@ -487,3 +487,34 @@ SCHEMA_ROWS = {
 def test_tracker_frames_off_the_schema_are_refused_by_reason(stack: Stack, row: str) -> None:
     mutate, reason = SCHEMA_ROWS[row]
     _operator_attack(stack, mutate, reason)
+
+
+def test_a_second_ik_server_is_refused_and_flagged(stack: Stack) -> None:
+    """A second ``ik`` process on the same keys (an operator error): the bridge keeps following
+    the first, refuses the second's commands, names it and flags two publishers."""
+    legit = stack.legit(stack.watch.commands).header  # type: ignore[attr-defined]
+    before = stack.fresh_diag("bridge").counters
+    q0 = stack.q_now()
+    ep = stack.procs["ik"].args[stack.procs["ik"].args.index("--connect") + 1]  # type: ignore[union-attr]
+    second = spawn([*CLI, "ik", "--connect", ep, "--listen", "tcp/127.0.0.1:0"])
+    try:
+        assert stack.watch.wait(
+            lambda: any(
+                c.header.source == legit.source and c.header.run_id != legit.run_id
+                for c in stack.watch.commands[-50:]
+            ),
+            60.0,
+        ), "the second IK never published"
+        ticker = threading.Event()
+        ticker.wait(1.0)  # both publish side by side for a second
+        d = stack.fresh_diag("bridge")
+    finally:
+        interrupt_and_wait(second, 10.0)
+    moved = float(np.max(np.abs(stack.q_now() - q0)))
+    assert moved < MOVED_RAD, f"the robot moved by {moved:.3f} rad"
+    assert d.counters["command_not_commander"] - before.get("command_not_commander", 0) > 100
+    assert d.counters["second_publisher_joint_command"] > before.get(
+        "second_publisher_joint_command", 0
+    )
+    assert d.leases["joint_command"].startswith(f"{legit.source} run {legit.run_id} (refused ")
+    assert stack.robot_states()[-1].mode == "following"
