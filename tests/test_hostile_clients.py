@@ -246,6 +246,7 @@ def test_a_stalled_ik_keeps_its_lease_against_a_restart_claim(stack: Stack) -> N
     source = legit.header.source  # type: ignore[attr-defined]
     q = _target(stack)
     ik = stack.procs["ik"]
+    reanchors = stack.fresh_diag("ik").counters["reanchors"]
     os.killpg(ik.pid, signal.SIGSTOP)
     try:
         moved = stack.attack(
@@ -257,6 +258,8 @@ def test_a_stalled_ik_keeps_its_lease_against_a_restart_claim(stack: Stack) -> N
     d = stack.fresh_diag("bridge")
     assert "refused ik/0 run 4242" in d.status or d.counters["command_not_commander"] > 100
     assert stack.watch.wait(lambda: stack.watch.states[-1].mode == "following"), "IK not back"
+    # Back from the freeze, the IK restarted from the measured state: no catching up.
+    assert stack.fresh_diag("ik").counters["reanchors"] > reanchors
 
 
 @pytest.mark.parametrize("jump", [10**6, 2**62])
