@@ -344,6 +344,11 @@ class RateLoop:
     """Run at ``rate_hz`` by sleeping to absolute deadlines; overruns skip, never burst.
 
     ``tick()`` returns the number of periods missed since the previous tick (0 on time).
+    ``tick(wake=event)`` also returns as soon as ``event`` is set (new input to act on), though
+    never sooner than ``min_gap_s`` after the previous tick; the schedule then restarts one
+    period after this tick, so input is acted on when it arrives, at most ``rate_hz`` plus the
+    input's own rate, and with no fixed-tick wait. :attr:`last_dt_s` is the time between the
+    last two ticks [s].
     """
 
     def __init__(self, rate_hz: float, stop: threading.Event, clock: Clock = WALL_CLOCK) -> None:
@@ -352,18 +357,33 @@ class RateLoop:
         self.period_s = 1.0 / rate_hz
         self.stop = stop
         self.clock = clock
-        self._next = clock.now_s() + self.period_s
+        self._last = clock.now_s()
+        self._next = self._last + self.period_s
+        self.last_dt_s = self.period_s
         self.rate = RateMeter(clock=clock)
 
-    def tick(self) -> int:
+    def tick(self, wake: threading.Event | None = None, min_gap_s: float = 0.0) -> int:
         now = self.clock.now_s()
         missed = 0
         delay = self._next - now
+        woken = False
         if delay > 0:
-            self.clock.wait(self.stop, delay)
+            if wake is None:
+                self.clock.wait(self.stop, delay)
+            else:
+                gap = self._last + min_gap_s - now
+                if gap > 0:
+                    self.clock.wait(self.stop, min(gap, delay))
+                    now = self.clock.now_s()
+                woken = self.clock.wait(wake, self._next - now) and not self.stop.is_set()
         else:
             missed = int(-delay / self.period_s)
-        self._next += (missed + 1) * self.period_s
+        now = self.clock.now_s()
+        if woken:
+            self._next = now + self.period_s
+        else:
+            self._next += (missed + 1) * self.period_s
+        self.last_dt_s, self._last = now - self._last, now
         self.rate.tick()
         return missed
 

@@ -1,10 +1,12 @@
 """The IK server: trackers + joint state in, joint commands, grasp commands and previews out.
 
-Each control period (``rate_hz``, default 250 Hz) it takes the latest tracker frame and joint
-state, turns them into task targets (:mod:`.targets`: deadman, clutch, hand-offset lock), runs
-one IK step from the configuration it commanded last, and publishes the result. It starts (and
-restarts after the robot diverged from what it commanded, e.g. after a bridge hold) from the
-measured joint state, so it never commands a jump.
+Each control period (``rate_hz``, default 250 Hz), and at once when a new tracker frame
+arrives (steps at least a quarter period apart, each over the time since the previous one), it
+takes the latest tracker frame and joint state, turns them into task targets (:mod:`.targets`:
+deadman, clutch, hand-offset lock), runs one IK step from the configuration it commanded last,
+and publishes the result. It starts (and restarts after the robot diverged from what it
+commanded, after any hold of the bridge or a stall of its own loop) from the measured joint
+state, so it never commands a jump nor catches up on a gap.
 """
 
 from __future__ import annotations
@@ -85,6 +87,10 @@ def hand_tasks(robot: RobotModel) -> tuple[str, str] | None:
     if left is None or right is None or not left.task or not right.task:
         return None
     return left.task, right.task
+
+
+STEP_MIN_GAP_PERIODS = 0.25
+"""A tracker frame wakes the loop early, but steps are at least this many periods apart."""
 
 
 @dataclass
@@ -232,8 +238,11 @@ class IkServer:
         next_prev = next_grasp = 0.0
         last_grasps: list[GraspIntent] | None = None
         while not stop.is_set():
-            loop.tick()
+            # A new tracker frame is acted on when it arrives, not at the next fixed tick.
+            loop.tick(wake=self.trackers.event, min_gap_s=STEP_MIN_GAP_PERIODS * self.dt_s)
+            dt_s = min(max(loop.last_dt_s, STEP_MIN_GAP_PERIODS * self.dt_s), self.dt_s)
             t_start = now_ns()
+            self.trackers.event.clear()  # before reading: a frame arriving now wakes the next
             frame_rec = self.trackers.latest()
             frame = frame_rec.msg if frame_rec else None
             if not self._sync_with_robot(t_start):
@@ -250,7 +259,7 @@ class IkServer:
                 self.latency.add_ns(
                     "sensed->ik", frame_rec.msg.header.origin_ns, frame_rec.received_ns
                 )
-            step = self._step(frame, fresh)
+            step = self._step(frame, fresh, dt_s)
             t_done = now_ns()
             origin = frame.header.origin_ns if (frame is not None and fresh) else t_done
             commands.pub.put(
@@ -338,7 +347,8 @@ class IkServer:
             self.ik.reset_motion(np.asarray(rec.msg.velocity_rad_s))
         return True
 
-    def _step(self, frame: TrackerFrame | None, fresh: bool):
+    def _step(self, frame: TrackerFrame | None, fresh: bool, dt_s: float | None = None):
+        """One IK step over ``dt_s`` [s] (default: one control period) from ``q_cmd``."""
         q = self.q_cmd
         current = self.ik.task_poses(q)
         targets = self.shaper.update(frame, current, fresh)
@@ -352,7 +362,7 @@ class IkServer:
                 # bridge brakes the robot within its own limits), not by an acceleration ramp.
                 self.ik.reset_motion()
         self._tracking = bool(targets)
-        step = self.ik.step(q, targets, self.dt_s)
+        step = self.ik.step(q, targets, self.dt_s if dt_s is None else dt_s)
         if not step.ok:
             self.counters.ik_failures += 1
         self.counters.steps += 1
