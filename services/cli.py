@@ -26,6 +26,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "what a robot config means: joints, operator joint sets, grasp types, pairs",
     ),
     "health": ("astro_teleop.services.health", "is a service (or the router) healthy? exit 0/1"),
+    "record": (
+        "astro_teleop.services.recorder.record",
+        "record every key of one robot to an MCAP file (until Ctrl-C)",
+    ),
     "certs": (
         "astro_teleop.services.tracker_gateway.certs",
         "make a local CA and a server certificate for the WebXR page (HTTPS)",

@@ -1,0 +1,125 @@
+"""What makes a recording self-contained: the robot files, the calibration, the software.
+
+- Attachments: the robot config TOML (``robot/<name>.toml``) and its URDF
+  (``robot/<urdf path as the TOML gives it>``), byte for byte. Mesh files are not attached
+  (the built-in robots use primitive collision shapes).
+- Metadata ``astro_teleop.recording``: key root, robot id, who recorded and when.
+- Metadata ``astro_teleop.software``: this package's version and git commit, Python and the
+  libraries the IK's results depend on (pin, coal, piqp, numpy...), as installed where the
+  recorder runs (run the recorder beside the IK to capture the IK's versions).
+- Metadata ``astro_teleop.calibration``: the gateway's calibration file as found on this
+  machine (``json``: its text), or ``status: none`` and where it was looked for.
+"""
+
+from __future__ import annotations
+
+import importlib.metadata
+import platform
+import subprocess
+import sys
+import tomllib
+from pathlib import Path, PurePosixPath
+
+from astro_teleop.common.messages import SCHEMA_VERSION, now_ns
+from astro_teleop.services.recorder.session_file import Attachment, StaticInfo
+
+META_RECORDING = "astro_teleop.recording"
+META_SOFTWARE = "astro_teleop.software"
+META_CALIBRATION = "astro_teleop.calibration"
+META_ROBOT = "astro_teleop.robot"
+META_GAPS = "astro_teleop.gaps"
+META_RECORDER = "astro_teleop.recorder"
+ROBOT_ATTACHMENT_DIR = "robot"
+DISTRIBUTIONS = (
+    "astro-teleop",
+    "eclipse-zenoh",
+    "msgpack",
+    "mcap",
+    "numpy",
+    "pin",
+    "coal",
+    "piqp",
+    "qpsolvers",
+)
+"""Installed versions recorded in ``astro_teleop.software``."""
+
+
+def _git(*args: str) -> str:
+    here = Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(
+            ["git", "-C", str(here), *args], capture_output=True, text=True, timeout=5
+        )
+    except (OSError, subprocess.TimeoutExpired):
+        return "unknown"
+    return out.stdout.strip() if out.returncode == 0 else "unknown"
+
+
+def software_versions() -> dict[str, str]:
+    """Versions of everything a re-run's result depends on (``unknown`` where not found)."""
+    out = {"python": sys.version.split()[0], "platform": platform.platform()}
+    for dist in DISTRIBUTIONS:
+        try:
+            out[dist] = importlib.metadata.version(dist)
+        except importlib.metadata.PackageNotFoundError:
+            out[dist] = "not installed"
+    commit = _git("rev-parse", "HEAD")
+    out["git_commit"] = commit
+    if commit != "unknown":
+        out["git_dirty"] = "yes" if _git("status", "--porcelain", "--untracked-files=no") else "no"
+    out["schema_version"] = str(SCHEMA_VERSION)
+    return out
+
+
+def robot_attachments(config_path: Path) -> tuple[list[Attachment], dict[str, str]]:
+    """The robot config TOML and its URDF as attachments, and the ``astro_teleop.robot``
+    metadata naming them."""
+    text = config_path.read_bytes()
+    data = tomllib.loads(text.decode())
+    urdf_rel = PurePosixPath(Path(str(data.get("urdf", ""))).as_posix())
+    urdf_path = (config_path.parent / urdf_rel).resolve()
+    config_name = f"{ROBOT_ATTACHMENT_DIR}/{config_path.name}"
+    urdf_name = f"{ROBOT_ATTACHMENT_DIR}/{urdf_rel}"
+    t = now_ns()
+    attachments = [
+        Attachment(config_name, "application/toml", text, t),
+        Attachment(urdf_name, "application/xml", urdf_path.read_bytes(), t),
+    ]
+    meta = {
+        "name": str(data.get("name", "")),
+        "config_attachment": config_name,
+        "urdf_attachment": urdf_name,
+        "config_path": str(config_path),
+    }
+    return attachments, meta
+
+
+def calibration_metadata(path: Path) -> dict[str, str]:
+    """The calibration file's text, or why there is none."""
+    if not path.is_file():
+        return {"status": "none", "path": str(path)}
+    return {"status": "found", "path": str(path), "json": path.read_text()}
+
+
+def build_static_info(
+    root: str, robot_id: str, source: str, robot_config: Path, calibration: Path
+) -> StaticInfo:
+    """Attachments and metadata every file of this recording starts with."""
+    attachments, robot_meta = robot_attachments(robot_config)
+    versions = software_versions()
+    return StaticInfo(
+        attachments=attachments,
+        metadata={
+            META_RECORDING: {
+                "key_root": root,
+                "robot_id": robot_id,
+                "recorder": source,
+                "started_ns": str(now_ns()),
+                "schema_version": str(SCHEMA_VERSION),
+            },
+            META_SOFTWARE: versions,
+            META_ROBOT: robot_meta,
+            META_CALIBRATION: calibration_metadata(calibration),
+        },
+        library=f"astro-teleop/{versions['astro-teleop']} mcap-python/{versions['mcap']}",
+    )
