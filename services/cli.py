@@ -30,6 +30,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "astro_teleop.services.recorder.record",
         "record every key of one robot to an MCAP file (until Ctrl-C)",
     ),
+    "replay": (
+        "astro_teleop.services.recorder.replay",
+        "republish a recording's keys with their recorded timing",
+    ),
     "certs": (
         "astro_teleop.services.tracker_gateway.certs",
         "make a local CA and a server certificate for the WebXR page (HTTPS)",

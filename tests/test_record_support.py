@@ -39,7 +39,8 @@ from astro_teleop.common.zenoh_session import ZenohConfig, open_session
 from astro_teleop.services.recorder.config import RecorderConfig
 from astro_teleop.services.recorder.gaps import GapCounter
 from astro_teleop.services.recorder.schemas import json_schema, schema_name
-from astro_teleop.services.recorder.session_file import StaticInfo
+from astro_teleop.services.recorder.session_file import SessionFile, StaticInfo
+from astro_teleop.services.recorder.static_info import build_static_info
 from astro_teleop.services.recorder.writer import Item, RecordingWriter, numbered_path, parse
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -240,3 +241,17 @@ def test_rotated_files_are_numbered_after_the_first() -> None:
 def test_example_config_loads_and_matches_the_defaults() -> None:
     shipped = load_toml(RecorderConfig, ROOT / "services" / "recorder" / "record.toml")
     assert shipped == load_toml(RecorderConfig, None)
+
+
+def write_recording(path: Path, messages: list[tuple[str, int, bytes]], root: str) -> Path:
+    """A recording as the recorder writes it (robot attachments, metadata), from
+    ``(topic, log time [ns], payload)`` triples."""
+    robot = ROOT / "common" / "robots" / "astro" / "astro.toml"
+    static = build_static_info(root, "astro", "recorder/test", robot, path.with_suffix(".none"))
+    f = SessionFile(path, static)
+    for topic, t_ns, payload in messages:
+        p = parse(payload)
+        cid = f.message_channel(topic, p.msg_type if p else None)
+        f.write(cid, t_ns, p.stamp_ns if p else t_ns, payload, p.seq if p else 0)
+    f.finish({})
+    return path
