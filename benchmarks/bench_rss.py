@@ -23,11 +23,13 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import msgpack
 import zenoh
@@ -100,11 +102,39 @@ class Stack:
         return {n: rss_mb(p) for n, p in self.pids.items()}
 
 
+def write_zenoh_overrides(folder: Path, lines: list[str]) -> list[str]:
+    """An ``up`` config whose router and services all get ``lines`` (TOML ``key = value``)
+    in their ``[zenoh]`` table; returns the ``up`` flags that use it."""
+    zenoh_table = "[zenoh]\n" + "".join(f"{line}\n" for line in lines)
+    configs = []
+    for name in SERVICES:
+        path = folder / f"{name}.toml"
+        path.write_text(zenoh_table)
+        configs.append(f"{name} = {json.dumps(str(path))}")
+    up = folder / "up.toml"
+    up.write_text("[configs]\n" + "".join(f"{c}\n" for c in configs) + zenoh_table)
+    return ["--config", str(up)]
+
+
+def add_zenoh_override_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--zenoh",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a [zenoh] setting (TOML value) for the router and every service, e.g. "
+        "'shared_memory=true' or 'max_message_bytes=1073741824' (Zenoh's defaults)",
+    )
+
+
 @contextmanager
 def running_stack(
-    startup_timeout_s: float = 120.0, extra: list[str] | None = None
+    startup_timeout_s: float = 120.0, zenoh_overrides: list[str] | None = None
 ) -> Iterator[Stack]:
-    """``astro-teleop up`` on free loopback ports, until every service said it is up."""
+    """``astro-teleop up`` on free loopback ports, until every service said it is up;
+    ``zenoh_overrides`` (TOML ``key = value`` lines) go to every process's ``[zenoh]``."""
+    tmp = tempfile.TemporaryDirectory(prefix="astro-teleop-bench-")
+    extra = write_zenoh_overrides(Path(tmp.name), zenoh_overrides) if zenoh_overrides else []
     port = free_port()
     cmd = [
         *CLI,
@@ -115,7 +145,7 @@ def running_stack(
         str(free_port()),
         "--log-level",
         "ERROR",
-        *(extra or []),
+        *extra,
     ]
     up = subprocess.Popen(
         cmd,
@@ -151,6 +181,7 @@ def running_stack(
         except subprocess.TimeoutExpired:
             os.killpg(up.pid, signal.SIGKILL)
             up.wait()
+        tmp.cleanup()
 
 
 class RobotWatch:
@@ -281,11 +312,12 @@ def main() -> int:
     parser.add_argument(
         "--flush-s", type=float, default=1.0, help="each attacker waits before closing [s]"
     )
+    add_zenoh_override_argument(parser)
     args = parser.parse_args()
     size_b = int(args.message_mb * 1e6)
     payloads = huge_payloads(size_b)
     watch = RobotWatch()
-    with running_stack() as stack, Sampler(stack) as sampler:
+    with running_stack(zenoh_overrides=args.zenoh) as stack, Sampler(stack) as sampler:
         with open_session(
             ZenohConfig(mode="peer", connect=[stack.endpoint], listen=["tcp/127.0.0.1:0"])
         ) as own:

@@ -33,13 +33,14 @@ ZENOH_BATCH_BYTES = 65_535
 """Zenoh's largest batch: smaller messages are never fragmented, so never capped [bytes]."""
 DEFAULT_INGRESS_MAX_RATE_HZ: dict[str, float] = {
     "**/trackers": 1000.0,  # legit: one operator's frames, 90 Hz (a headset: <= 120 Hz)
-    "**/joint_state": 5000.0,  # legit: the bridge, 500 Hz
-    "**/joint_command": 5000.0,  # legit: the IK server, 250 Hz (<= 2000 Hz)
-    "**/grasp_command": 500.0,  # legit: 10 Hz, and at once on change (<= the tracker rate)
+    "**/grasp_command": 500.0,  # legit: 10 Hz, and at once on change (<= the frame rate)
     "**/ik/preview": 300.0,  # legit: 30 Hz
     "**/diagnostics": 50.0,  # legit: 2 Hz per service
 }
-"""Default :attr:`ZenohConfig.ingress_max_rate_hz`: about 10x each key's legit rate [Hz]."""
+"""Default :attr:`ZenohConfig.ingress_max_rate_hz` [Hz]: ~10x each key's legit rate. The
+500 Hz ``joint_state`` and the 250..2000 Hz ``joint_command`` are left out: their publishers
+may legitimately send two messages within a fraction of a millisecond (a catch-up, a test), and
+Zenoh's rate limit would drop the second, newer one."""
 INGRESS_RULE_ID = "astro_teleop_ingress_max_rate"
 
 
@@ -79,7 +80,9 @@ class ZenohConfig:
             let in on the same link and rule is dropped: keep each rate well above the key's
             legit rate (defaults: ~10x, :data:`DEFAULT_INGRESS_MAX_RATE_HZ`). Publishers whose
             traffic a router forwards (client mode) share the router's link, hence its
-            budget, with whatever else it forwards. A table given here replaces the
+            budget, with whatever else it forwards. A flood arrives in batches, and one
+            message per batch gets in: ``benchmarks/bench_flood.py``'s 10 000 msg/s of garbage
+            reached the preview's Python ~5x less often. A table given here replaces the
             defaults; empty: no limit.
     """
 
@@ -93,7 +96,7 @@ class ZenohConfig:
     max_message_bytes: int = DEFAULT_MAX_MESSAGE_BYTES
     shared_memory: bool = False
     ingress_max_rate_hz: dict[str, float] = field(
-        default_factory=dict  # XP: experiment
+        default_factory=lambda: dict(DEFAULT_INGRESS_MAX_RATE_HZ)
     )
 
     def __post_init__(self) -> None:

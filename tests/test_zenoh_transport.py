@@ -8,6 +8,7 @@ import time
 from pathlib import Path
 
 import pytest
+import zenoh
 from netutil import loopback_router, peer_config
 
 from astro_teleop.common.clock import SteppedClock
@@ -144,3 +145,64 @@ def test_inbox_accepts_a_restarted_publisher_but_not_a_replay() -> None:
         assert _wait(lambda: (pub.put(fresh), inbox.latest().msg.header.seq == 0)[1])
         assert inbox.source_restarts == 1
         assert drops.counts.get("out_of_order", 0) >= 1
+
+
+def _outside_peer(endpoint: str) -> zenoh.Config:
+    """An outside client: Zenoh's defaults, our router, no multicast, loopback only."""
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return conf
+
+
+@pytest.mark.parametrize("caps", ["default", "none"])
+def test_an_outside_flood_is_cut_per_link_and_the_legit_publisher_keeps_its_rate(
+    caps: str,
+) -> None:
+    """Diagnostics (capped at 50 Hz per link by default): an outside peer's bursts reach the
+    receiver's Python at most at that rate, the legit 5 Hz publisher loses nothing. The control
+    (no caps) shows the flood would arrive whole."""
+    key = Keys().diagnostics("ik")
+    limits = None if caps == "default" else {}
+    got = {"legit": 0, "junk": 0}
+    lock = threading.Lock()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        kind = "legit" if sample.payload.to_bytes().startswith(b"legit") else "junk"
+        with lock:
+            got[kind] += 1
+
+    with loopback_router() as (_, ep):
+        receiver_cfg = peer_config(ep)
+        if limits is not None:
+            receiver_cfg.ingress_max_rate_hz = limits
+        with (
+            open_session(receiver_cfg) as receiver,
+            open_session(peer_config(ep)) as legit,
+            zenoh.open(_outside_peer(ep)) as outsider,
+        ):
+            receiver.declare_subscriber(key, on_sample)
+            peers = {str(legit.zid()), str(outsider.zid())}
+            assert _wait(lambda: peers <= {str(z) for z in receiver.info.peers_zid()}, 10.0)
+            assert _wait(lambda: (outsider.put(key, b"probe"), got["junk"] > 0)[1], 10.0)
+            assert _wait(lambda: (legit.put(key, b"legit probe"), got["legit"] > 0)[1], 10.0)
+            tick = threading.Event()
+            with lock:
+                got.update(legit=0, junk=0)
+            block = zenoh.CongestionControl.BLOCK
+            t0 = time.monotonic()
+            for i in range(80):  # 1.6 s: a burst of 20 every 20 ms, a legit message every 200 ms
+                for _ in range(20):
+                    outsider.put(key, b"junk", congestion_control=block)
+                if i % 10 == 0:
+                    legit.put(key, b"legit", congestion_control=block)
+                tick.wait(max(0.0, t0 + 0.02 * (i + 1) - time.monotonic()))
+            assert _wait(lambda: got["legit"] == 8, 5.0), got
+            tick.wait(0.3)  # the rest of the flood, if it is delivered
+    if caps == "default":
+        # At most 50 per second over ~1.6 s (+ the first of each link), however fast it comes.
+        assert got["junk"] <= 120, got
+    else:
+        assert got["junk"] >= 1000, got
