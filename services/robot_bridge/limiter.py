@@ -116,6 +116,26 @@ class MotionLimiter:
         Returns:
             Copies of the new reference ``(q [rad], v [rad/s])``.
         """
+        q_new, v_new = self.propose(dt_s, q_target, v_target)
+        self.commit(q_new, v_new)
+        return q_new.copy(), v_new.copy()
+
+    def commit(self, q: np.ndarray, v: np.ndarray) -> None:
+        """Take ``(q [rad], v [rad/s])``, a result of :meth:`propose` from the current state,
+        as the new reference (the limiter keeps these arrays: do not modify them)."""
+        self.q, self.v = q, v
+
+    def propose(
+        self,
+        dt_s: float,
+        q_target: np.ndarray | None = None,
+        v_target: np.ndarray | None = None,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The reference :meth:`step` would move to, without taking it (new arrays).
+
+        A caller may check it (the bridge's collision guard) and then :meth:`commit` it, or
+        propose another one from the same state instead (braking, ``q_target`` None).
+        """
         if not dt_s > 0.0:
             raise ValueError(f"dt_s must be > 0, got {dt_s}")
         dt_s = min(dt_s, self.max_dt_s)
@@ -138,5 +158,4 @@ class MotionLimiter:
         v_new = np.minimum(np.maximum(v_new, v_lo), v_hi)
         q_new = np.minimum(np.maximum(q + v_new * dt_s, s.q_lower), s.q_upper)
         v_new = (q_new - q) / dt_s
-        self.q, self.v = q_new, v_new
-        return q_new.copy(), v_new.copy()
+        return q_new, v_new
