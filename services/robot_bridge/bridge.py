@@ -3,7 +3,13 @@
 Per loop tick (``rate_hz``, default 500 Hz)::
 
     read driver state -> watchdog (latest valid command fresh?) -> motion limiter
-        -> driver.send_command(setpoint) -> publish JointState
+        -> collision guard (next reference's clearance) -> driver.send_command(setpoint)
+        -> publish JointState
+
+The collision guard (:mod:`~astro_teleop.services.robot_bridge.collision_guard`) is on when the
+bridge is given a loaded robot model (``astro-teleop bridge``) and ``collision_floor_m > 0``;
+with a bare :class:`RobotSpec` (tests) it is off, and the log says so. While it is latched the
+bridge reports mode ``fault`` and status ``fault: collision_guard: ...``.
 
 Inbound ``joint_command`` / ``grasp_command`` samples are decoded and validated in Zenoh's
 callback threads by an :class:`~astro_teleop.common.runtime.Inbox` with the bridge's
@@ -45,6 +51,7 @@ from astro_teleop.common.runtime import (
     Received,
 )
 from astro_teleop.common.zenoh_session import open_session
+from astro_teleop.services.robot_bridge.collision_guard import CollisionGuard
 from astro_teleop.services.robot_bridge.config import BridgeConfig
 from astro_teleop.services.robot_bridge.drivers import (
     DriverCommand,
@@ -76,8 +83,12 @@ class RobotBridge:
 
     Args:
         config: the bridge config.
-        robot_model: a loaded robot model (``load_robot``) or a ready :class:`RobotSpec`.
+        robot_model: a loaded robot model (``load_robot``), which also gives the collision
+            guard its collision model, or a ready :class:`RobotSpec` (no guard).
         session: an open Zenoh session to use; None opens one from ``config.zenoh``.
+
+    Raises:
+        ConfigError: the collision guard's distances do not suit the robot.
     """
 
     def __init__(
@@ -89,6 +100,7 @@ class RobotBridge:
             if isinstance(robot_model, RobotSpec)
             else RobotSpec.from_robot_model(robot_model)
         )
+        self.guard = _make_guard(config, robot_model)
         self.keys = config.network.keys()
         self._session = session
         self.validator = CommandValidator(
@@ -132,6 +144,9 @@ class RobotBridge:
             "overruns": 0,
             "watchdog_trips": 0,
             "command_stale_at_apply": 0,
+            "collision_guard_trips": 0,
+            "collision_guard_refused": 0,
+            "collision_guard_evaluations": 0,
         }
         self._state: DriverState | None = None
         self._applied: Received[JointCommand] | None = None
@@ -141,6 +156,8 @@ class RobotBridge:
         self._command_latency_ms = -1.0
         self._end_to_end_ms = -1.0
         self._fault = ""
+        self._driver_fault = False
+        self._min_clearance_m = np.inf
         self._max_tracking_error_rad = 0.0
         self._names = list(self.spec.joint_names)
         self._last_tick_ns: int | None = None
@@ -174,11 +191,12 @@ class RobotBridge:
             state_pub = node.publisher(keys.joint_state)
             node.announce()
             log.info(
-                "bridge up: driver %s, %d joints, %.0f Hz, watchdog %.0f ms, on %s",
+                "bridge up: driver %s, %d joints, %.0f Hz, watchdog %.0f ms, %s, on %s",
                 self.driver.name,
                 self.spec.n,
                 self.config.rate_hz,
                 self.config.watchdog_timeout_ms,
+                "collision guard off" if self.guard is None else self.guard.summary(),
                 keys.root,
             )
             self._loop(stop, state_pub, node)
@@ -242,8 +260,12 @@ class RobotBridge:
         except DriverError as exc:
             self._on_fault(exc)
             return
-        if self.mode == "fault" or not self.limiter.initialised:
+        if self._driver_fault or not self.limiter.initialised:
+            # Only a driver fault restarts the reference from the measured state: a guard
+            # fault brakes the reference from where it is.
             self.limiter.reset(state.q)
+            if self.guard is not None:
+                self.guard.observe(self.limiter.q)
         self._state = state
         t = now_ns()
         rec = self.commands.latest()
@@ -264,28 +286,70 @@ class RobotBridge:
                 "watchdog: no valid joint command for %.0f ms, braking to a hold",
                 self.config.watchdog_timeout_ms,
             )
-        if following and rec is not None:
-            q_t, v_t = self.validator.joint_targets(rec.msg)
-            q_ref, v_ref = self.limiter.step(dt_s, q_t, v_t)
-        else:
-            q_ref, v_ref = self.limiter.step(dt_s)
-        grasps = self._grasp_targets(following, state, t)
+        target = self.validator.joint_targets(rec.msg) if following and rec is not None else None
+        q_ref, v_ref, applied = self._next_reference(dt_s, target)
+        guarded = self.guard is not None and self.guard.latched
+        grasps = self._grasp_targets(applied and not guarded, state, t)
         try:
             self.driver.send_command(DriverCommand(q_ref, v_ref, grasps, t_tick))
         except DriverError as exc:
             self._on_fault(exc)
             return
         t_apply = now_ns()
-        if self.mode != "following" and following:
+        self._driver_fault = False
+        if self.mode != "following" and following and not guarded:
             log.info("following joint commands from %s", rec.msg.header.source if rec else "?")
         # Braking for shutdown: no longer taking commands, about to go ("disconnected").
-        self.mode = "disconnected" if brake else "following" if following else "holding"
+        self.mode = (
+            "disconnected"
+            if brake
+            else "fault"
+            if guarded
+            else "following"
+            if following
+            else "holding"
+        )
         self._fault = ""
-        if following and rec is not None and rec is not self._applied:
+        if applied and rec is not None and rec is not self._applied:
             self._record_applied(rec, t_apply)
         self._max_tracking_error_rad = max(
             self._max_tracking_error_rad, float(np.max(np.abs(q_ref - state.q)))
         )
+
+    def _next_reference(
+        self, dt_s: float, target: tuple[np.ndarray, np.ndarray] | None
+    ) -> tuple[np.ndarray, np.ndarray, bool]:
+        """The limiter's next reference towards ``target`` (``q`` [rad], ``v`` [rad/s]), if the
+        collision guard admits it, else its braking step; and whether the target was taken.
+
+        Braking is never refused (only observed): the reference continues from where it is.
+        """
+        lim, guard = self.limiter, self.guard
+        if guard is None:
+            q, v = lim.propose(dt_s, *(target or (None, None)))
+            lim.commit(q, v)
+            return q.copy(), v.copy(), target is not None
+        clock = time.perf_counter
+        guard_s = 0.0
+        applied = False
+        if target is not None:
+            q, v = lim.propose(dt_s, *target)
+            t0 = clock()
+            applied = guard.admit(q)
+            guard_s += clock() - t0
+            if not applied:
+                self.counters["collision_guard_refused"] += 1
+        if not applied:
+            q, v = lim.propose(dt_s)
+            t0 = clock()
+            guard.observe(q)
+            guard_s += clock() - t0
+        lim.commit(q, v)
+        self.latency.add("collision_guard", guard_s * 1e3)
+        self.counters["collision_guard_trips"] = guard.trips  # also trips at a reset
+        self.counters["collision_guard_evaluations"] = guard.evaluations
+        self._min_clearance_m = min(self._min_clearance_m, guard.current.distance_m)
+        return q.copy(), v.copy(), applied
 
     def _record_applied(self, rec: Received[JointCommand], t_apply_ns: int) -> None:
         self._applied = rec
@@ -321,6 +385,7 @@ class RobotBridge:
 
     def _on_fault(self, exc: DriverError) -> None:
         self.counters["driver_errors"] += 1
+        self._driver_fault = True
         if self.mode != "fault":
             log.error("driver fault: %s; holding", exc)
         self.mode = "fault"
@@ -387,6 +452,17 @@ class RobotBridge:
             "command_latency_ms": self._command_latency_ms,
             "end_to_end_latency_ms": self._end_to_end_ms,
         }
+        if self.guard is not None:
+            # The closest the reference came since the last report (a lower bound above the
+            # release distance, where the guard does not compute it).
+            clearance = self._min_clearance_m
+            if not np.isfinite(clearance):
+                clearance = self.guard.current.distance_m
+            values["collision_guard_min_clearance_m"] = (
+                float(clearance) if np.isfinite(clearance) else -1.0
+            )
+            values["collision_guard_latched"] = 1.0 if self.guard.latched else 0.0
+            self._min_clearance_m = np.inf
         values.update(self.driver.status())
         self._max_tracking_error_rad = 0.0
         return Diagnostics(
@@ -402,7 +478,9 @@ class RobotBridge:
 
     def _status(self) -> str:
         if self.mode == "fault":
-            return f"fault: {self._fault}"
+            if self._driver_fault or self.guard is None or not self.guard.latched:
+                return f"fault: {self._fault}"
+            return f"fault: {self.guard.status()}"
         if self.mode == "following":
             return f"following {self.commands.lease_status()} ({self.driver.name})"
         if self.mode == "disconnected":
@@ -428,3 +506,17 @@ class RobotBridge:
                 f"{cmd.header.source} is not the commander ({holder[0] if holder else 'none'})",
             )
         self.validator.grasp_command(cmd)
+
+
+def _make_guard(config: BridgeConfig, robot_model: Any) -> CollisionGuard | None:
+    """The collision guard for ``robot_model`` (None, logged, when it is off)."""
+    if isinstance(robot_model, RobotSpec):
+        log.info("collision guard off: the bridge was given a RobotSpec, no collision model")
+        return None
+    if config.collision_floor_m == 0.0:
+        log.warning(
+            "collision guard OFF (collision_floor_m = 0): nothing in the bridge stops a "
+            "commander that drives the robot into itself"
+        )
+        return None
+    return CollisionGuard(robot_model, config.collision_floor_m, config.collision_release_m)

@@ -42,6 +42,14 @@ class BridgeConfig(ServiceBase):
         grasp_timeout_ms: a grasp command older than this is not applied; hands keep their
             closure [ms].
         diagnostics_rate_hz: rate of the ``bridge/diagnostics`` message [Hz].
+        collision_floor_m: the collision guard's floor [m]: a next reference whose smallest
+            signed distance over the robot's checked pairs is below it is not sent; the bridge
+            brakes to a hold and reports ``fault: collision_guard`` (see
+            ``collision_guard.py``). 0 turns the guard off (logged as a warning). The
+            reference may still come ``sum_j R_j v_j^2 / (2 a_j)`` closer while braking.
+        collision_release_m: a tripped guard releases once the reference's clearance is back
+            at this distance or more [m], > ``collision_floor_m``; until then the bridge
+            follows only commands that do not decrease the clearance (pulling out).
         driver: the ``[driver]`` table.
     """
 
@@ -52,6 +60,8 @@ class BridgeConfig(ServiceBase):
     position_tolerance_rad: float = 1e-6
     grasp_timeout_ms: float = 500.0
     diagnostics_rate_hz: float = 2.0
+    collision_floor_m: float = 0.005
+    collision_release_m: float = 0.010
     driver: DriverConfig = field(default_factory=DriverConfig)
 
     def __post_init__(self) -> None:
@@ -66,6 +76,18 @@ class BridgeConfig(ServiceBase):
                 raise ConfigError(name, f"must be > 0, got {getattr(self, name)}")
         if not self.position_tolerance_rad >= 0:
             raise ConfigError("position_tolerance_rad", "must be >= 0")
+        if not 0.0 <= self.collision_floor_m < float("inf"):
+            raise ConfigError(
+                "collision_floor_m", f"must be >= 0 (0: guard off), got {self.collision_floor_m}"
+            )
+        if self.collision_floor_m > 0.0 and not (
+            self.collision_floor_m < self.collision_release_m < float("inf")
+        ):
+            raise ConfigError(
+                "collision_release_m",
+                f"must exceed collision_floor_m ({self.collision_floor_m} m), "
+                f"got {self.collision_release_m}",
+            )
         if self.watchdog_timeout_ms < 2000.0 / self.rate_hz:
             raise ConfigError(
                 "watchdog_timeout_ms",
