@@ -164,28 +164,37 @@ class BridgeRig:
 
 @contextlib.contextmanager
 def bridge_rig(
-    overrides: dict[str, Any] | None = None, spec: RobotSpec | None = None
+    overrides: dict[str, Any] | None = None,
+    spec: RobotSpec | None = None,
+    robot_model: Any = None,
 ) -> Iterator[BridgeRig]:
     """A router, a bridge (own peer session, in a thread) and a test peer session.
 
+    The bridge gets ``robot_model`` (a loaded robot: its collision guard is on, as with
+    ``astro-teleop bridge``) if given, else ``spec`` (default: Astro's; no collision guard).
     The GIL switch interval is shortened while it runs (as ``astro-teleop bridge`` does), since
     here the bridge loop shares its process with the test's publisher and probes.
     """
     old_interval = sys.getswitchinterval()
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     try:
-        with _bridge_rig(overrides, spec) as rig:
+        with _bridge_rig(overrides, spec, robot_model) as rig:
             yield rig
     finally:
         sys.setswitchinterval(old_interval)
 
 
 @contextlib.contextmanager
-def _bridge_rig(overrides: dict[str, Any] | None, spec: RobotSpec | None) -> Iterator[BridgeRig]:
+def _bridge_rig(
+    overrides: dict[str, Any] | None, spec: RobotSpec | None, robot_model: Any = None
+) -> Iterator[BridgeRig]:
     with loopback_router() as (_router, endpoint):
         data = {"zenoh": {"mode": "peer", "connect": [endpoint]}, **(overrides or {})}
         config = from_mapping(BridgeConfig, data)
-        spec = spec or astro_spec()
+        bridge = RobotBridge(
+            config, robot_model if robot_model is not None else spec or astro_spec()
+        )
+        spec = bridge.spec
         with open_session(peer_config(endpoint)) as session:
             keys = config.network.keys()
             states, diags = Probe(JointState), Probe(Diagnostics)
@@ -194,7 +203,7 @@ def _bridge_rig(overrides: dict[str, Any] | None, spec: RobotSpec | None) -> Ite
                 session.declare_subscriber(keys.diagnostics("bridge"), diags.on_sample),
             ]
             rig = BridgeRig(
-                bridge=RobotBridge(config, spec),
+                bridge=bridge,
                 session=session,
                 spec=spec,
                 states=states,
