@@ -34,6 +34,14 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "astro_teleop.services.recorder.replay",
         "republish a recording's keys with their recorded timing",
     ),
+    "rerun": (
+        "astro_teleop.services.recorder.rerun",
+        "re-run the IK offline on a recording's inputs and compare with its commands",
+    ),
+    "export": (
+        "astro_teleop.services.recorder.export",
+        "export a recording as episodes of observation and action (npz) for learning",
+    ),
     "certs": (
         "astro_teleop.services.tracker_gateway.certs",
         "make a local CA and a server certificate for the WebXR page (HTTPS)",

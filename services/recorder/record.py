@@ -161,6 +161,8 @@ class Recorder:
             "out_of_order": c.out_of_order,
             "max_queue_depth": c.max_queue_depth,
         }
+        root = f"{self.keys.root}/"
+        counters |= {f"received:{k.removeprefix(root)}": n for k, n in list(c.by_topic.items())}
         path = self.writer.current_path
         values = {
             "queue_depth": float(self.writer.queue_depth),
