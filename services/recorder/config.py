@@ -36,13 +36,18 @@ class FoxgloveConfig:
         enabled: write them (``/foxglove/...`` topics) beside the raw channels.
         joint_state_rate_hz: joint positions/velocities are written at most this often
             (the raw ``joint_state`` channel keeps every message) [Hz].
+        transforms_rate_hz: ``foxglove.FrameTransforms`` of every link, measured and of the
+            IK's solution, at most this often (forward kinematics of the recorded robot;
+            0: none) [Hz].
     """
 
     enabled: bool = True
     joint_state_rate_hz: float = 100.0
+    transforms_rate_hz: float = 30.0
 
     def __post_init__(self) -> None:
         require_positive(self, ("joint_state_rate_hz",))
+        require_positive(self, ("transforms_rate_hz",), allow_zero=True)
 
 
 @dataclass

@@ -209,7 +209,14 @@ def run(args: argparse.Namespace) -> int:
         keys.root, net.robot_id, f"{SERVICE}/{net.instance}", robot_toml, calibration
     )
     first = Path(config.output) if config.output else default_output(net.robot_id)
-    writer = RecordingWriter(config, first, static)
+    transforms = None
+    if config.foxglove.enabled and config.foxglove.transforms_rate_hz > 0:
+        from astro_teleop.common.robot_model import load_robot
+        from astro_teleop.services.recorder.transforms import LinkTransforms
+
+        robot = load_robot(robot_toml)
+        transforms = LinkTransforms(robot, config.foxglove.transforms_rate_hz)
+    writer = RecordingWriter(config, first, static, transforms)
     recorder = Recorder(config, writer)
     with shutdown_event() as stop, open_session(config.zenoh) as session:
         try:

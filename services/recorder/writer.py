@@ -119,9 +119,17 @@ class RecordingWriter:
         config: the recorder config (chunking, compression, rotation, Foxglove channels).
         first_path: the first file; rotated files are numbered after it.
         static: attachments and metadata every file starts with.
+        transforms: a :class:`~.transforms.LinkTransforms` for the FrameTransforms channels
+            (None: none).
     """
 
-    def __init__(self, config: RecorderConfig, first_path: Path, static: StaticInfo) -> None:
+    def __init__(
+        self,
+        config: RecorderConfig,
+        first_path: Path,
+        static: StaticInfo,
+        transforms: Any = None,
+    ) -> None:
         self.config = config
         self.first_path = first_path
         self.static = static
@@ -138,6 +146,7 @@ class RecordingWriter:
             if config.foxglove.enabled
             else None
         )
+        self._transforms = transforms if self._fox is not None else None
         self._thread = threading.Thread(target=self._run, name="mcap-writer", daemon=True)
         self.latency = LatencyStats()
         self.rate = RateMeter(window=500)
@@ -306,6 +315,8 @@ class RecordingWriter:
             derived += FoxgloveDeriver.gap(item.topic, p.source, p.run_id, lost, item.t_ns)
         try:
             derived += self._fox.derive(p.msg_type, p.body, item.t_ns)
+            if self._transforms is not None:
+                derived += self._transforms.derive(p.msg_type, p.body, item.t_ns)
         except (KeyError, TypeError, ValueError, AttributeError):
             c.foxglove_skipped += 1  # a body that is not what its type says: raw copy kept
         self._write_derived(f, derived, item.t_ns)
