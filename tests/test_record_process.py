@@ -89,7 +89,8 @@ def test_ctrl_c_finalises_a_file_with_every_payload_bit_exact(tmp_path: Path) ->
     assert gaps["missing_total"] == "3" and gaps["gaps_total"] == "2"
     (run,) = [v for k, v in gaps.items() if k.startswith(KEYS.joint_state)]
     assert "missing=3 gaps=2" in run
-    assert meta["astro_teleop.software"]["astro-teleop"]
+    software = meta["astro_teleop.software"]
+    assert software["astro-teleop"] and len(software["sources_ik_sha256"]) == 64
     assert meta["astro_teleop.calibration"]["json"] == calibration.read_text()
     files = rec.attachments()
     robot_dir = ROOT / "common" / "robots" / "astro"

@@ -4,9 +4,11 @@
   (``robot/<urdf path as the TOML gives it>``), byte for byte. Mesh files are not attached
   (the built-in robots use primitive collision shapes).
 - Metadata ``astro_teleop.recording``: key root, robot id, who recorded and when.
-- Metadata ``astro_teleop.software``: this package's version and git commit, Python and the
-  libraries the IK's results depend on (pin, coal, piqp, numpy...), as installed where the
-  recorder runs (run the recorder beside the IK to capture the IK's versions).
+- Metadata ``astro_teleop.software``: this package's version, git commit and a SHA-256 of its
+  Python sources (all of them, and the IK's: ``services/ik_server`` and ``common``; a commit
+  does not tell uncommitted edits apart), Python and the libraries the IK's results depend on
+  (pin, coal, piqp, numpy...), as installed where the recorder runs (run the recorder beside
+  the IK to capture the IK's).
 - Metadata ``astro_teleop.calibration``: the gateway's calibration file as found on this
   machine (``json``: its text), or ``status: none`` and where it was looked for.
 """
@@ -55,6 +57,32 @@ def _git(*args: str) -> str:
     return out.stdout.strip() if out.returncode == 0 else "unknown"
 
 
+IK_SOURCES = ("services/ik_server", "common")
+"""The code a re-run's result depends on, below the package root (``sources_ik_sha256``)."""
+
+
+def source_digest(parts: tuple[str, ...] | None = None) -> str:
+    """SHA-256 of the package's Python sources (their paths and bytes), or of those under
+    ``parts``: tells two trees apart where the git commit cannot (uncommitted edits)."""
+    import hashlib
+
+    import astro_teleop.common
+    import astro_teleop.services
+
+    roots = {
+        "common": Path(astro_teleop.common.__file__).resolve().parent,
+        "services": Path(astro_teleop.services.__file__).resolve().parent,
+    }
+    h = hashlib.sha256()
+    for top, root in sorted(roots.items()):
+        for path in sorted(root.rglob("*.py")):
+            rel = f"{top}/{path.relative_to(root).as_posix()}"
+            if parts is not None and not any(rel.startswith(p) for p in parts):
+                continue
+            h.update(rel.encode() + b"\0" + path.read_bytes() + b"\0")
+    return h.hexdigest()
+
+
 def software_versions() -> dict[str, str]:
     """Versions of everything a re-run's result depends on (``unknown`` where not found)."""
     out = {"python": sys.version.split()[0], "platform": platform.platform()}
@@ -67,6 +95,8 @@ def software_versions() -> dict[str, str]:
     out["git_commit"] = commit
     if commit != "unknown":
         out["git_dirty"] = "yes" if _git("status", "--porcelain", "--untracked-files=no") else "no"
+    out["sources_sha256"] = source_digest()
+    out["sources_ik_sha256"] = source_digest(IK_SOURCES)
     out["schema_version"] = str(SCHEMA_VERSION)
     return out
 
