@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import sys
 import threading
 import time
 from datetime import UTC, datetime
@@ -24,6 +25,8 @@ from astro_teleop.common.runtime import add_common_arguments, common_overrides
 
 log = logging.getLogger("astro_teleop.recorder")
 SERVICE = "recorder"
+SWITCH_INTERVAL_S = 0.0005
+"""GIL switch interval of the recorder process [s] (as the bridge's)."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -195,6 +198,9 @@ def run(args: argparse.Namespace) -> int:
     from astro_teleop.services.recorder.writer import RecordingWriter
 
     setup_logging(args.log_level)
+    # The writer thread computes in batches; Python's default switch interval (5 ms) would
+    # keep Zenoh's callback threads (and the socket reads behind them) waiting that long.
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     config = load_toml(RecorderConfig, args.config, record_overrides(args))
     net = config.network
     keys = net.keys()

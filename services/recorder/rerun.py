@@ -124,7 +124,8 @@ def run(args: argparse.Namespace) -> int:
     if args.log_level != "DEBUG":
         # The offline server's own warnings (stalls, restarts) read as if live: rerun reports
         # them per step instead.
-        logging.getLogger("astro_teleop.ik").setLevel(logging.ERROR)
+        for name in ("astro_teleop.ik", "astro_teleop.services.ik_server"):
+            logging.getLogger(name).setLevel(logging.ERROR)
     config = load_toml(IkServerConfig, args.ik_config)
     try:
         recording = RecordingFile(args.file)

@@ -40,6 +40,8 @@ LIVELINESS_SCHEMA = {
     "required": ["key", "alive"],
 }
 _STOP = object()
+WRITER_BATCH_S = 0.01
+"""The writer thread sleeps this long after each batch, so samples arrive in batches [s]."""
 
 
 @dataclass(frozen=True)
@@ -203,21 +205,33 @@ class RecordingWriter:
             self._open(0)
             self.opened.set()
             tick_s = min(0.1, self.config.chunk_duration_ms * 1e-3 / 4)
-            while True:
+            pause = threading.Event()  # never set: a plain, interruptible-free sleep
+            stopping = False
+            while not stopping:
                 try:
-                    item = self._queue.get(timeout=tick_s)
+                    batch = [self._queue.get(timeout=tick_s)]
                 except queue.Empty:
-                    item = None
-                depth = self._queue.qsize()
+                    batch = []
+                while True:  # what accumulated meanwhile, in one go
+                    try:
+                        batch.append(self._queue.get_nowait())
+                    except queue.Empty:
+                        break
+                depth = len(batch)
                 if depth > self.counts.max_queue_depth:
                     self.counts.max_queue_depth = depth
-                if item is _STOP:
-                    break
-                if item is not None:
+                for item in batch:
+                    if item is _STOP:
+                        stopping = True
+                        break
                     with self._drop_lock:
                         self._queued_bytes -= len(item.payload)
                     self._write(item)
                 self._maintain()
+                if batch and not stopping:
+                    # Let samples accumulate: one wake-up per batch, not per message, costs
+                    # the Zenoh threads and this one far fewer GIL hand-overs.
+                    pause.wait(WRITER_BATCH_S)
             self._finish("stopped")
         except BaseException as exc:  # the service reports it and stops; never silent
             self.error = exc
