@@ -144,7 +144,13 @@ class BarrierConfig:
 
 @dataclass
 class CollisionConfig:
-    """Which collision pairs are checked and how the barrier acts on them."""
+    """Which collision pairs are checked, the comfort barrier and the safety layer beneath it.
+
+    The relaxed barrier (``barrier``, ``activation_distance_m``, ``safety_margin_m``) is a
+    cost: comfort. The safety layer is a hard constraint on every pair within reach: no
+    commanded motion, followed by the bridge's one-step lead and a stop at the robot's
+    acceleration limit, takes a pair below ``safety_floor_m`` (``ik/safety.py``).
+    """
 
     activation_distance_m: float = 0.05
     """Pairs farther apart than this [m] contribute nothing (zero value, gradient, Hessian)."""
@@ -156,6 +162,23 @@ class CollisionConfig:
     cylinders_as_capsules: bool = True
     """Read URDF collision cylinders as capsules (URDF has no capsule element)."""
     barrier: BarrierConfig = field(default_factory=BarrierConfig)
+    safety_floor_m: float = 0.005
+    """Floor ``h_safe`` of the safety layer [m]: the signed distance no stop path of a
+    command goes below. > 0: it absorbs the linearisation error of one step."""
+    safety_gain: float = 0.5
+    """``gamma`` in (0, 1]: fraction of the clearance above the floor that this step, the
+    bridge's lead and a stop may use (1: all of it; smaller brakes earlier)."""
+    separation_speed_m_s: float = 0.1
+    """Fastest separation [m/s] the safety layer demands from a pair below the floor (a start
+    in penetration separates at about this speed, within the acceleration limit)."""
+    recovery_weight: float = 100.0
+    """Weight [cost/(rad/s)^2] of the recovery out of a contact: the joints that move two
+    bodies in contact (a start in penetration) go towards the neutral posture, which the
+    loader checked is contact-free, at ``ik.recovery_speed_rad_s``."""
+    safety_penalty_factor: float = 10.0
+    """Weight of the slack of each safety row as a multiple (>= 1) of a bound on that row's
+    multiplier, computed each step from the QP's own cost: exact penalty, so the slack is
+    used only where the constraint is infeasible, whatever the task weights."""
 
     def __post_init__(self) -> None:
         if self.safety_margin_m < 0.0:
@@ -167,31 +190,64 @@ class CollisionConfig:
                 f"({self.safety_margin_m + self.barrier.relaxation_m:g}), "
                 f"got {self.activation_distance_m}",
             )
+        if not self.safety_floor_m > 0.0:
+            raise ConfigError(
+                "safety_floor_m",
+                f"must be > 0, got {self.safety_floor_m}: the floor absorbs the linearisation "
+                "error of a step (at 0 the robot would touch)",
+            )
+        if not 0.0 < self.safety_gain <= 1.0:
+            raise ConfigError("safety_gain", f"must be in (0, 1], got {self.safety_gain}")
+        require_positive(self, ("separation_speed_m_s", "recovery_weight"))
+        if not self.safety_penalty_factor >= 1.0:
+            raise ConfigError(
+                "safety_penalty_factor",
+                f"must be >= 1, got {self.safety_penalty_factor}: below the multiplier bound a "
+                "task weight could outweigh the safety constraint",
+            )
 
 
 @dataclass
 class IkConfig:
-    """Solver settings (robot-tunable)."""
+    """Solver settings (robot-tunable). The acceleration limit is the robot's
+    ``acceleration_limit_rad_s2`` (top level), shared with the bridge."""
 
     damping_bias: float = 1e-3
-    """Constant part ``w_bar`` of the regularisation ``W = (w_bar + lambda_e E) I`` [cost s^2]."""
+    """Constant part ``w_bar`` [cost s^2] of the damping ``W = w_bar I + sum_i E_i S_i``."""
     damping_error_gain: float = 1.0
-    """``lambda_e``: weight of the task error energy ``E = sum_i w_i |e_i|^2`` in ``W``."""
+    """``lambda_e``: weight of each task's error energy ``E_i = 1/2 |e_i|^2_(W_i)`` in the
+    damping of its own joint set ``S_i``."""
     backend: Literal["piqp_dense", "qpsolvers"] = "piqp_dense"
     """QP backend: piqp's dense solver called directly, or ``qpsolvers.solve_qp(solver=piqp)``."""
-    max_acceleration_rad_s2: float = 0.0
-    """Joint acceleration limit of the commanded velocity [rad/s^2] (0: none). Match the
-    robot's (``acceleration_limit_rad_s2``), so the robot can follow what is commanded."""
+    acceleration_share: float = 0.5
+    """Share in (0, 1] of the robot's acceleration limit the IK's commands use; the rest is the
+    bridge limiter's headroom to follow them. The limiter reads a command as the state to be
+    in now and runs one step ahead of it. In a test with commands at the full limit, its
+    reference left the commanded path by up to 225 mrad; at 0.5 of the limit, by 0.24 mrad."""
+    recovery_speed_rad_s: float = 0.5
+    """Speed [rad/s] at which the IK brings a joint back: into its position limits from
+    outside them, and towards the neutral posture out of a contact (at most the joint's
+    velocity limit; ramped within the acceleration limit)."""
+    max_acceleration_rad_s2: float | None = None
+    """Removed: the IK uses the robot's ``acceleration_limit_rad_s2`` (top level). Setting it
+    raises a ConfigError that names the new key."""
 
     def __post_init__(self) -> None:
-        if self.max_acceleration_rad_s2 < 0.0:
+        if self.max_acceleration_rad_s2 is not None:
             raise ConfigError(
-                "max_acceleration_rad_s2", f"must be >= 0, got {self.max_acceleration_rad_s2}"
+                "max_acceleration_rad_s2",
+                "removed: the IK uses the robot's acceleration_limit_rad_s2 (top level of the "
+                "robot TOML, the one the bridge enforces); delete this key",
             )
         if self.damping_bias <= 0.0:
             raise ConfigError("damping_bias", f"must be > 0, got {self.damping_bias}")
         if self.damping_error_gain < 0.0:
             raise ConfigError("damping_error_gain", f"must be >= 0, got {self.damping_error_gain}")
+        require_positive(self, ("recovery_speed_rad_s",))
+        if not 0.0 < self.acceleration_share <= 1.0:
+            raise ConfigError(
+                "acceleration_share", f"must be in (0, 1], got {self.acceleration_share}"
+            )
 
 
 @dataclass

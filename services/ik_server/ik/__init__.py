@@ -11,7 +11,7 @@ Modules, one job each:
 
 from astro_teleop.services.ik_server.ik.barriers import SelfCollisionBarrier, relaxed_barrier
 from astro_teleop.services.ik_server.ik.limits import velocity_bounds
-from astro_teleop.services.ik_server.ik.solver import IkStep, TeleopIk, solve_box_qp
+from astro_teleop.services.ik_server.ik.solver import IkStep, TeleopIk, solve_qp
 from astro_teleop.services.ik_server.ik.tasks import (
     TASK_TYPES,
     RelativePoseTask,
@@ -28,6 +28,6 @@ __all__ = [
     "TeleopIk",
     "make_task",
     "relaxed_barrier",
-    "solve_box_qp",
+    "solve_qp",
     "velocity_bounds",
 ]

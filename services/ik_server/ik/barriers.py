@@ -20,12 +20,9 @@ the look-ahead ``tau`` [s], ``h(q + tau qdot) ~ h + tau g qdot`` with ``g = dh/d
 
     B~(qdot) = B(h) + tau B'(h) g qdot + tau^2 B''(h) (g qdot)^2 / 2
 
-Signed distance gradient: coal gives the witness points ``p1, p2`` (world) and the unit
-normal ``n`` from object 1 to object 2 (world; it keeps this meaning in penetration, unlike
-``p2 - p1``). Each witness point moves with its body, ``v_p = v_o + w x p`` with ``(v_o, w)``
-the WORLD joint Jacobian (spatial velocity at the world origin), so
-``g = [n^T J_v + (p x n)^T J_w]_(body 2) - [n^T J_v + (p x n)^T J_w]_(body 1)``: exact for
-smooth shapes (spheres, capsules) by the envelope theorem, batched over the active pairs.
+The barrier is the *comfort* layer: a cost, so a strong enough task can push through it. The
+guarantee beneath it is the safety layer (``safety``), a hard constraint no weight overpowers.
+Distances and gradients come from :class:`~.distances.PairDistances`.
 """
 
 from __future__ import annotations
@@ -34,9 +31,7 @@ import numpy as np
 import pinocchio as pin
 
 from astro_teleop.common.robot_model import RobotModel
-
-_I1 = np.array([1, 2, 0])
-_I2 = np.array([2, 0, 1])
+from astro_teleop.services.ik_server.ik.distances import PairDistances
 
 
 def relaxed_barrier(
@@ -76,53 +71,37 @@ def barrier_slope_curvature(
 
 
 class SelfCollisionBarrier:
-    """Signed distances of the robot's checked pairs, their gradients and QP terms.
+    """The relaxed barrier's QP terms on the robot's checked pairs.
 
-    Owns a ``pin.GeometryData``; geometry placements follow the ``pin.Data`` passed in.
+    Args:
+        robot: the loaded robot (barrier parameters in ``config.collision``).
+        pairs: the pair distances to use (shared with the safety layer); a new one if None.
 
     Attributes:
+        pairs: the :class:`PairDistances` (distances, gradients).
         pair_names: ``(geometry a, geometry b)`` of each checked pair (coal's object 1, 2).
-        activation_m, delta_m, mu, horizon_s: barrier parameters from the robot config.
+        activation_m, margin_m, delta_m, mu, horizon_s: barrier parameters from the config.
     """
 
-    def __init__(self, robot: RobotModel) -> None:
+    def __init__(self, robot: RobotModel, pairs: PairDistances | None = None) -> None:
+        self.pairs = PairDistances(robot) if pairs is None else pairs
         self.model = robot.model
-        self.geom_model = robot.collision_model
-        self.geom_data = pin.GeometryData(self.geom_model)
         cfg = robot.config.collision
         self.activation_m = cfg.activation_distance_m
         self.margin_m = cfg.safety_margin_m
         self.delta_m = cfg.barrier.relaxation_m
         self.mu = cfg.barrier.weight
         self.horizon_s = cfg.barrier.horizon_s
-        self.pair_names = list(robot.collision_pairs)
-        self.n_pairs = len(self.pair_names)
-        pairs = list(self.geom_model.collisionPairs)
-        objects = self.geom_model.geometryObjects
-        self.joint1 = np.array([objects[p.first].parentJoint for p in pairs], dtype=np.intp)
-        self.joint2 = np.array([objects[p.second].parentJoint for p in pairs], dtype=np.intp)
-        # support[j, k] = 1 if velocity k moves joint j (k is in j's kinematic support).
-        support = np.zeros((self.model.njoints, self.model.nv))
-        for j in range(1, self.model.njoints):
-            for a in self.model.supports[j]:
-                if a > 0:
-                    idx, nv = self.model.joints[a].idx_v, self.model.joints[a].nv
-                    support[j, idx : idx + nv] = 1.0
-        self.support = support
-        self.results = list(self.geom_data.distanceResults)
-        for request in self.geom_data.distanceRequests:
-            request.enable_signed_distance = True
+        self.pair_names = self.pairs.pair_names
+        self.n_pairs = self.pairs.n_pairs
 
     def distances(self, data: pin.Data) -> np.ndarray:
-        """Signed distance [m] of every checked pair (negative in penetration).
+        """Signed distance [m] of every checked pair (see :meth:`PairDistances.distances`)."""
+        return self.pairs.distances(data)
 
-        Requires forward kinematics in ``data`` (``data.oMi``).
-        """
-        if self.n_pairs == 0:
-            return np.zeros(0)
-        pin.updateGeometryPlacements(self.model, data, self.geom_model, self.geom_data)
-        pin.computeDistances(self.geom_model, self.geom_data)
-        return np.array([r.min_distance for r in self.results])
+    def gradients(self, data: pin.Data, pairs: np.ndarray) -> np.ndarray:
+        """``dh/dq`` of the given pairs [m/rad] (see :meth:`PairDistances.gradients`)."""
+        return self.pairs.gradients(data, pairs)
 
     def cost(self, h: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``B(h - m)``, ``B'``, ``B''`` per pair: the relaxed barrier shifted by the safety
@@ -130,43 +109,31 @@ class SelfCollisionBarrier:
         m = self.margin_m
         return relaxed_barrier(np.asarray(h) - m, self.mu, self.activation_m - m, self.delta_m)
 
-    def gradients(self, data: pin.Data, pairs: np.ndarray) -> np.ndarray:
-        """``dh/dq`` of the given pairs (rows, shape ``(len(pairs), nv)``) [m/rad].
-
-        Requires :meth:`distances` and ``pin.computeJointJacobians`` for the same ``q``.
-        """
-        results = self.results
-        W = np.array(
-            [
-                (r.normal, r.getNearestPoint1(), r.getNearestPoint2())
-                for r in map(results.__getitem__, pairs)
-            ]
-        )
-        N = W[:, 0]
-        # p x n for both witness points at once (rows: body 1 points, then body 2 points).
-        Pts = W[:, 1:].reshape(-1, 3)
-        N2 = np.repeat(N, 2, axis=0)
-        C = Pts[:, _I1] * N2[:, _I2] - Pts[:, _I2] * N2[:, _I1]
-        J = data.J
-        A = N @ J[:3]
-        CJ = C @ J[3:]
-        return (A + CJ[1::2]) * self.support[self.joint2[pairs]] - (A + CJ[0::2]) * self.support[
-            self.joint1[pairs]
-        ]
+    def active(self, h: np.ndarray, exclude: np.ndarray | None = None) -> np.ndarray:
+        """Indices of the pairs within the activation distance, except the ``exclude`` mask
+        (bodies in contact, which the safety layer's recovery moves instead)."""
+        near = h < self.activation_m
+        return np.flatnonzero(near if exclude is None else near & ~exclude)
 
     def qp_terms(
-        self, data: pin.Data, h: np.ndarray
+        self,
+        data: pin.Data,
+        h: np.ndarray,
+        G: np.ndarray | None = None,
+        exclude: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Active pairs and their contribution to the QP ``1/2 x^T P x + c^T x``.
 
-        Returns ``(active, G, P_add, c_add)``: indices of pairs with ``h < d_a``, their
-        gradient rows, ``P_add = tau^2 G^T diag(B'') G`` and ``c_add = tau G^T B'``.
+        Returns ``(active, G, P_add, c_add)``: indices of pairs with ``h < d_a`` (not in the
+        ``exclude`` mask), their gradient rows (``G`` if given, rows of the active pairs in
+        order, else computed), ``P_add = tau^2 G^T diag(B'') G`` and ``c_add = tau G^T B'``.
         """
-        active = np.flatnonzero(h < self.activation_m)
+        active = self.active(h, exclude)
         nv = self.model.nv
         if active.size == 0:
             return active, np.zeros((0, nv)), np.zeros((nv, nv)), np.zeros(nv)
-        G = self.gradients(data, active)
+        if G is None:
+            G = self.gradients(data, active)
         m = self.margin_m
         slope, curv = barrier_slope_curvature(
             h[active] - m, self.mu, self.activation_m - m, self.delta_m

@@ -1,0 +1,245 @@
+"""Signed distances of the checked collision pairs, their gradients, and bounds on how fast a
+pair can close: shared by the comfort barrier (``barriers``) and the safety layer (``safety``).
+
+Signed distance ``h`` [m]: positive apart, negative in penetration. coal gives the witness
+points ``p1, p2`` (world) and the unit normal ``n`` from object 1 to object 2 (world; it keeps
+this meaning in penetration, unlike ``p2 - p1``). Each witness point moves with its body,
+``v_p = v_o + w x p`` with ``(v_o, w)`` the WORLD joint Jacobian (spatial velocity at the
+world origin), so::
+
+    g = dh/dq = [n^T J_v + (p x n)^T J_w]_(body 2) - [n^T J_v + (p x n)^T J_w]_(body 1)
+
+exact for smooth shapes (spheres, capsules) by the envelope theorem, batched over pairs.
+
+**Zero normal.** When two capsule axes cross (the deepest penetration), coal returns
+``n = 0``, which would give ``g = 0``: no push at all. The normal is then replaced by a
+closest-point direction between the shapes' *cores* (a capsule's or cylinder's axis segment,
+a sphere's or any other shape's centre): ``s2 - s1`` of the closest points of the two cores,
+or, when the cores meet too (crossed axes), the common perpendicular ``a1 x a2`` of the axes,
+oriented from centre 1 to centre 2. Both are directions in which moving body 2 away from
+body 1 separates them.
+
+**Lever bounds.** ``lever[p, k]`` [m/rad] bounds ``|dh_p/dq_k|`` over *all* configurations:
+a joint moving only one body of the pair moves its points by at most their distance from
+the joint's origin, bounded by the sum of the joint-placement offsets along the chain plus
+the geometry's offset and bounding radius (triangle inequality, whatever the rotations). A
+joint moving both bodies rigidly cannot change their distance: 0. So a pair's distance
+changes by at most ``sum_k lever[p, k] |dq_k|`` over any motion: the safety layer uses it to
+skip pairs that cannot come within reach, before computing any gradient.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+
+from astro_teleop.common.robot_model import RobotModel
+
+_I1 = np.array([1, 2, 0])
+_I2 = np.array([2, 0, 1])
+_ZERO_NORMAL = 0.5
+"""A coal normal shorter than this is treated as missing (coal returns 0 or a unit vector)."""
+
+
+class PairDistances:
+    """Signed distances and gradients of the robot's checked pairs.
+
+    Owns a ``pin.GeometryData``; geometry placements follow the ``pin.Data`` passed in.
+
+    Attributes:
+        pair_names: ``(geometry a, geometry b)`` of each checked pair (coal's object 1, 2).
+        lever: ``(n_pairs, nv)`` bound on ``|dh/dq|`` over all configurations [m/rad].
+        fallback_normals: how many gradients used the closest-point direction (zero normal).
+    """
+
+    def __init__(self, robot: RobotModel) -> None:
+        self.model = robot.model
+        self.geom_model = robot.collision_model
+        self.geom_data = pin.GeometryData(self.geom_model)
+        self.pair_names = list(robot.collision_pairs)
+        self.n_pairs = len(self.pair_names)
+        pairs = list(self.geom_model.collisionPairs)
+        self.first = np.array([p.first for p in pairs], dtype=np.intp)
+        self.second = np.array([p.second for p in pairs], dtype=np.intp)
+        objects = self.geom_model.geometryObjects
+        self.joint1 = np.array([objects[p.first].parentJoint for p in pairs], dtype=np.intp)
+        self.joint2 = np.array([objects[p.second].parentJoint for p in pairs], dtype=np.intp)
+        self.body_pair = np.zeros(self.n_pairs, dtype=np.intp)
+        """Index of each pair's *body* pair (its two parent joints): geometries of one body
+        share it."""
+        if self.n_pairs:
+            _, inverse = np.unique(
+                np.stack([self.joint1, self.joint2], axis=1), axis=0, return_inverse=True
+            )
+            self.body_pair = inverse.reshape(-1)
+        self.support = _support_matrix(self.model)
+        self.lever = _lever_bounds(self.model, self.geom_model, pairs, self.support)
+        s1, s2 = self.support[self.joint1], self.support[self.joint2]
+        self.only1 = s1 * (1.0 - s2)
+        """``(n_pairs, nv)``: 1 for velocities that move body 1 of the pair but not body 2."""
+        self.only2 = s2 * (1.0 - s1)
+        """Same for body 2. A velocity moving both bodies rigidly does not change ``h``."""
+        self.results = list(self.geom_data.distanceResults)
+        for request in self.geom_data.distanceRequests:
+            request.enable_signed_distance = True
+        self.fallback_normals = 0
+
+    def distances(self, data: pin.Data) -> np.ndarray:
+        """Signed distance [m] of every checked pair; needs forward kinematics in ``data``."""
+        if self.n_pairs == 0:
+            return np.zeros(0)
+        pin.updateGeometryPlacements(self.model, data, self.geom_model, self.geom_data)
+        pin.computeDistances(self.geom_model, self.geom_data)
+        return np.array([r.min_distance for r in self.results])
+
+    def in_contact(self, h: np.ndarray) -> np.ndarray:
+        """Mask of the pairs whose two *bodies* touch: some geometry pair of the same two
+        bodies has ``h < 0`` [m]. Contact is a property of the bodies: a second geometry of
+        a body already in contact deepens the same contact."""
+        penetrating = h < 0.0
+        if not penetrating.any():
+            return penetrating
+        touching = np.zeros(int(self.body_pair.max()) + 1, dtype=bool)
+        touching[self.body_pair[penetrating]] = True
+        return touching[self.body_pair]
+
+    def gradients(self, data: pin.Data, pairs: np.ndarray) -> np.ndarray:
+        """``dh/dq`` of the given pairs (rows, shape ``(len(pairs), nv)``) [m/rad].
+
+        Requires :meth:`distances` and ``pin.computeJointJacobians`` for the same ``q``.
+        """
+        if len(pairs) == 0:
+            return np.zeros((0, self.model.nv))
+        results = self.results
+        n = len(pairs)
+        # Witness point 2 is p1 + h n (also in penetration, where h < 0).
+        W = np.concatenate(
+            [
+                a
+                for r in map(results.__getitem__, pairs)
+                for a in (r.normal, r.getNearestPoint1(), (r.min_distance,))
+            ]
+        ).reshape(n, 7)
+        N = W[:, :3]
+        if float((N * N).sum(axis=1).min()) < _ZERO_NORMAL**2:
+            N = N.copy()
+            for row in np.flatnonzero((N * N).sum(axis=1) < _ZERO_NORMAL**2):
+                N[row] = self.core_direction(int(pairs[row]))
+                self.fallback_normals += 1
+        P = np.empty((n, 2, 3))
+        P[:, 0] = W[:, 3:6]
+        P[:, 1] = W[:, 3:6] + W[:, 6:7] * N
+        # [n, p x n] of each witness point: the row that maps a joint twist to dh/dt.
+        Nb = N[:, None, :]
+        C = P[..., _I1] * Nb[..., _I2] - P[..., _I2] * Nb[..., _I1]
+        J = data.J
+        A = N @ J[:3]
+        CJ = C.reshape(2 * n, 3) @ J[3:]
+        return (A + CJ[1::2]) * self.only2[pairs] - (A + CJ[0::2]) * self.only1[pairs]
+
+    def core_direction(self, pair: int) -> np.ndarray:
+        """Unit direction from body 1 to body 2 of ``pair`` from the closest points of the two
+        shapes' cores (axis segments or centres), for when coal gives no normal."""
+        segments = [
+            _core_segment(self.geom_model.geometryObjects[g].geometry, self.geom_data.oMg[g])
+            for g in (int(self.first[pair]), int(self.second[pair]))
+        ]
+        (a0, a1), (b0, b1) = segments
+        s1, s2 = _closest_points(a0, a1, b0, b1)
+        d = s2 - s1
+        norm = float(np.linalg.norm(d))
+        if norm > 1e-9:
+            return d / norm
+        d = np.cross(a1 - a0, b1 - b0)
+        centres = 0.5 * (b0 + b1) - 0.5 * (a0 + a1)
+        if np.linalg.norm(d) < 1e-12:
+            d = centres if np.linalg.norm(centres) > 1e-12 else np.array([0.0, 0.0, 1.0])
+        elif float(d @ centres) < 0.0:
+            d = -d
+        return d / np.linalg.norm(d)
+
+
+def _support_matrix(model: pin.Model) -> np.ndarray:
+    """``support[j, k] = 1`` if velocity ``k`` moves joint ``j`` (in its kinematic support)."""
+    support = np.zeros((model.njoints, model.nv))
+    for j in range(1, model.njoints):
+        for a in model.supports[j]:
+            if a > 0:
+                idx, nv = model.joints[a].idx_v, model.joints[a].nv
+                support[j, idx : idx + nv] = 1.0
+    return support
+
+
+def _reach_from(model: pin.Model, joint: int, target: int) -> float:
+    """Upper bound [m] of the distance from ``joint``'s origin to ``target``'s origin (an
+    descendant of it, or itself): the sum of the joint-placement offsets between them."""
+    total = 0.0
+    j = target
+    while j != joint and j > 0:
+        total += float(np.linalg.norm(model.jointPlacements[j].translation))
+        j = model.parents[j]
+    return total
+
+
+def _geometry_radius(obj: pin.GeometryObject) -> float:
+    """Upper bound [m] of the distance of the geometry's points from its parent joint's origin."""
+    shape = obj.geometry
+    shape.computeLocalAABB()
+    centre = np.asarray(shape.aabb_center, dtype=float)
+    return float(
+        np.linalg.norm(obj.placement.translation + obj.placement.rotation @ centre)
+        + shape.aabb_radius
+    )
+
+
+def _lever_bounds(
+    model: pin.Model, geom_model: pin.GeometryModel, pairs: list, support: np.ndarray
+) -> np.ndarray:
+    """``lever[p, k]``: bound on ``|dh_p/dq_k|`` over all configurations [m/rad] (or [m/m])."""
+    objects = geom_model.geometryObjects
+    lever = np.zeros((len(pairs), model.nv))
+    for p, pair in enumerate(pairs):
+        sides = [objects[pair.first], objects[pair.second]]
+        joints = [o.parentJoint for o in sides]
+        for k in range(1, model.njoints):
+            moves = [bool(support[j, model.joints[k].idx_v]) if j > 0 else False for j in joints]
+            if moves[0] == moves[1]:
+                continue
+            side = 0 if moves[0] else 1
+            if model.joints[k].shortname().startswith("JointModelP"):
+                bound = 1.0  # a prismatic joint moves every point by its own travel
+            else:
+                bound = _reach_from(model, k, joints[side]) + _geometry_radius(sides[side])
+            lever[p, model.joints[k].idx_v] = bound
+    return lever
+
+
+def _core_segment(shape: object, placement: pin.SE3) -> tuple[np.ndarray, np.ndarray]:
+    """World end points of a shape's core: the axis segment of a capsule or cylinder, else
+    the centre twice."""
+    centre = np.asarray(placement.translation, dtype=float)
+    half = getattr(shape, "halfLength", None)
+    if half is None:
+        return centre, centre
+    axis = np.asarray(placement.rotation, dtype=float)[:, 2] * float(half)
+    return centre - axis, centre + axis
+
+
+def _closest_points(
+    a0: np.ndarray, a1: np.ndarray, b0: np.ndarray, b1: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Closest points of segments ``[a0, a1]`` and ``[b0, b1]`` (either may be a point)."""
+    u, v, w = a1 - a0, b1 - b0, a0 - b0
+    uu, vv, uv, uw, vw = u @ u, v @ v, u @ v, u @ w, v @ w
+    eps = 1e-18
+    denom = uu * vv - uv * uv
+    if uu < eps:
+        s = 0.0
+    elif denom <= eps * max(uu * vv, eps):
+        s = float(np.clip(-uw / uu, 0.0, 1.0))  # parallel: any point; take b0's projection
+    else:
+        s = float(np.clip((uv * vw - vv * uw) / denom, 0.0, 1.0))
+    t = 0.0 if vv < eps else float(np.clip((uv * s + vw) / vv, 0.0, 1.0))
+    if uu >= eps:
+        s = float(np.clip((uv * t - uw) / uu, 0.0, 1.0))
+    return a0 + s * u, b0 + t * v
