@@ -163,7 +163,9 @@ def test_second_robot_random_targets_never_collide(ik_twin7: RobotModel) -> None
         assert np.all(q >= ik_twin7.q_lower - 1e-9) and np.all(q <= ik_twin7.q_upper + 1e-9)
 
 
-def test_started_in_penetration_the_barrier_separates(ik_astro: RobotModel) -> None:
+def test_started_in_penetration_the_recovery_separates(ik_astro: RobotModel) -> None:
+    """Bodies in contact go towards the (contact-free) neutral posture at the recovery speed:
+    apart within 1 s, monotonically here, and they stay apart."""
     ik = TeleopIk(ik_astro)
     q = ik_astro.q_from_dict(
         {"left_shoulder_roll": -0.3, "left_shoulder_yaw": -1.5, "left_elbow": 2.0}
@@ -179,6 +181,6 @@ def test_started_in_penetration_the_barrier_separates(ik_astro: RobotModel) -> N
         history.append(ik.pair_distances(q).min())
     separated = int(np.argmax(np.array(history) >= 0.0))
     assert history[separated] >= 0.0, "never separated"
-    assert separated < 100  # within 0.4 s
+    assert separated < 250  # within 1 s
     assert np.all(np.array(history[separated:]) >= 0.0)  # and stays separated
     assert np.all(np.diff(history[: separated + 1]) > 0.0)  # pushed apart monotonically

@@ -48,7 +48,7 @@ def _run_pair(
     yaw_deg: float,
     dp_m: tuple[float, float, float],
     move_s: float,
-    hold_s: float = 0.6,
+    hold_s: float = 2.0,
     dt_s: float = 0.004,
 ) -> PairRun:
     """Move both hand targets as a rigid pair from neutral, with or without the lock task."""

@@ -116,12 +116,16 @@ def test_unreachable_target_settles_without_oscillation(ik_astro: RobotModel) ->
     start = ik.task_poses(ik_astro.q_neutral)
     far = pin.SE3(start["left_hand"])
     far.translation = np.array([1.3, 0.3, 0.9])  # ~1 m beyond reach
-    q, steps = _run(ik, ik_astro.q_neutral.copy(), {"left_hand": far}, 750)
+    q, steps = _run(ik, ik_astro.q_neutral.copy(), {"left_hand": far}, 1000)
     errors = np.array([s.task_errors["left_hand"] for s in steps])
     qdot = np.array([s.qdot for s in steps])
     assert np.all(np.isfinite(q)) and np.all(np.isfinite(qdot))
-    assert np.diff(errors[100:]).max() < 1e-9  # monotone: no overshoot, no oscillation
-    assert np.abs(qdot[-250:]).max() < 1e-3  # settled
+    assert np.diff(errors[100:]).max() < 1e-8  # monotone: no overshoot, no oscillation
+    assert errors[-250] - errors[-1] < 1e-4  # the error has settled (within 0.1 mm)...
+    # ...while the arm creeps on slowly along the stretched pose, where the saturated pull
+    # still lowers the error by micrometres (with the per-set damping 1/2 E_i, half the
+    # former shared E, this creep is ~0.01 rad/s; it was < 1e-3 rad/s).
+    assert np.abs(qdot[-250:]).max() < 0.02
 
 
 def test_stretched_arm_singularity_has_no_jitter(ik_astro: RobotModel) -> None:
@@ -131,7 +135,7 @@ def test_stretched_arm_singularity_has_no_jitter(ik_astro: RobotModel) -> None:
     target = ik.task_poses(stretched)["left_hand"]
     target.translation = target.translation + np.array([0.05, 0.0, 0.0])
     q, steps = _run(ik, ik_astro.q_neutral.copy(), {"left_hand": target}, 750)
-    qdot = np.array([s.qdot for s in steps])[-400:]
+    qdot = np.array([s.qdot for s in steps])[-300:]  # after the acceleration-limited approach
     assert np.all(np.isfinite(qdot))
     assert np.abs(np.diff(qdot, axis=0)).max() < 1e-3  # smooth [rad/s per step]
     sign_changes = np.sum(np.diff(np.sign(np.round(qdot, 6)), axis=0) != 0, axis=0)
@@ -153,3 +157,38 @@ def test_second_robot_tracks_with_an_offset_base_frame(ik_twin7: RobotModel) -> 
     assert pos < 2e-3 and rot < np.radians(1.0)
     assert _pose_errors(targets["gaze"], now["gaze"])[1] < ROT_TOL_RAD
     assert _pose_errors(targets["turn"], now["turn"])[1] < ROT_TOL_RAD
+
+
+def test_hand_errors_do_not_slow_the_head_or_torso(ik_astro: RobotModel) -> None:
+    """Per-joint-set damping: the neck and torso velocities for given head and torso errors
+    are the same, to 1 %, with or without saturated hand errors (on main the shared damping
+    slowed them to 0.46-0.68x)."""
+    ik = TeleopIk(ik_astro)
+    start = ik.task_poses(ik_astro.q_neutral)
+    head = pin.SE3(pin.exp3(np.array([0.0, 0.2, 0.4])) @ start["head"].rotation, np.zeros(3))
+    yaw = pin.SE3(pin.exp3(np.array([0.0, 0.0, 0.3])) @ start["torso_yaw"].rotation, np.zeros(3))
+    own = {"head": head, "torso_yaw": yaw}
+    hands = {
+        name: pin.SE3(
+            pin.exp3(np.array([1.5, 0.0, 0.0])) @ start[name].rotation,
+            start[name].translation + np.array([0.3, 0.6 * side, 0.0]),
+        )
+        for name, side in (("left_hand", 1.0), ("right_hand", -1.0))
+    }
+    joints = np.concatenate([ik_astro.joint_set_dofs(s) for s in ("head", "torso_yaw")])
+    runs = []
+    for targets in (own, {**own, **hands}):
+        ik = TeleopIk(ik_astro)
+        q = ik_astro.q_neutral.copy()
+        qdot = []
+        for _ in range(100):
+            s = ik.step(q, targets)
+            assert not s.active_pairs and s.safety_rows == 0
+            qdot.append(s.qdot[joints])
+            q = s.q_next
+        runs.append(np.array(qdot))
+        errors = s.task_errors
+    assert errors["left_hand"] > 0.1, "the hand errors must saturate"
+    alone, with_hands = runs
+    assert np.abs(alone).max() > 0.3, "the head and torso must move"
+    assert np.abs(with_hands - alone).max() <= 0.01 * np.abs(alone).max()
