@@ -190,10 +190,16 @@ class Figures:
     commands_missed_by_observer: int = 0
     cpu_percent: dict[str, list[float]] = field(default_factory=dict)
     loads: list[float] = field(default_factory=list)
+    stages: dict[str, list[tuple[float, float]]] = field(default_factory=dict)
+    """``service: stage`` -> (p50, p99) [ms] the service reported at each window's end."""
 
     def add(self, obs: Observed, span: Span) -> None:
         t0, t1 = span.t0_ns, span.t1_ns
         with obs.lock:
+            for d in obs.diags.values():
+                for lat in d.latencies:
+                    key = f"{d.service}: {lat.stage}"
+                    self.stages.setdefault(key, []).append((lat.p50_ms, lat.p99_ms))
             cmds = sorted((c for c in obs.commands if t0 <= c[0] < t1), key=lambda c: c[3])
             frames = dict(obs.frames)
             self.sensed_to_applied_ms += [lat for t, lat in obs.applied if t0 <= t < t1]
@@ -293,6 +299,18 @@ def print_side_by_side(quiet: Figures, flood: Figures, rate: str) -> None:
         return f"{np.mean(fig.loads):.1f} (max {max(fig.loads):.1f})" if fig.loads else "n/a"
 
     print(f"{'load (1 min) at window ends':42s} {loads(quiet):>{w}s} {loads(flood):>{w}s}")
+    print("each service's own stage latency, p50 / p99 at window ends (mean of windows) [ms]:")
+
+    def stage(fig: Figures, name: str) -> str:
+        got = fig.stages.get(name)
+        if not got:
+            return "n/a"
+        return f"{np.mean([p for p, _ in got]):5.1f} / {np.mean([p for _, p in got]):5.1f}"
+
+    for name in sorted(set(quiet.stages) | set(flood.stages)):
+        if name.startswith("preview"):
+            continue
+        print(f"{'  ' + name:42s} {stage(quiet, name):>{w}s} {stage(flood, name):>{w}s}")
     for name in (*PROCESSES, "flooder"):
         q, f = quiet.cpu_percent.get(name), flood.cpu_percent.get(name)
         qs = f"{np.mean(q):.0f} %" if q else "-"

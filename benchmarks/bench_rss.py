@@ -147,10 +147,11 @@ def running_stack(
         "ERROR",
         *extra,
     ]
+    errors = open(Path(tmp.name) / "stderr.txt", "w+")  # noqa: SIM115 (closed below)
     up = subprocess.Popen(
         cmd,
         stdout=subprocess.PIPE,
-        stderr=subprocess.DEVNULL,
+        stderr=errors,
         text=True,
         start_new_session=True,
         preexec_fn=die_with_parent,
@@ -166,7 +167,11 @@ def running_stack(
     threading.Thread(target=read_stdout, daemon=True).start()
     try:
         if not ready.wait(startup_timeout_s):
-            raise RuntimeError(f"the stack did not come up in {startup_timeout_s:.0f} s")
+            errors.seek(0)
+            tail = errors.read()[-2000:]
+            raise RuntimeError(
+                f"the stack did not come up in {startup_timeout_s:.0f} s; its log:\n{tail}"
+            )
         stack.pids["router"] = up.pid
         for child in _children(up.pid):
             name = _service_of(child)
@@ -181,6 +186,7 @@ def running_stack(
         except subprocess.TimeoutExpired:
             os.killpg(up.pid, signal.SIGKILL)
             up.wait()
+        errors.close()
         tmp.cleanup()
 
 

@@ -166,11 +166,12 @@ def test_an_outside_flood_is_cut_per_link_and_the_legit_publisher_keeps_its_rate
     (no caps) shows the flood would arrive whole."""
     key = Keys().diagnostics("ik")
     limits = None if caps == "default" else {}
-    got = {"legit": 0, "junk": 0}
+    got = {"legit": 0, "junk": 0, "probe": 0}
     lock = threading.Lock()
 
     def on_sample(sample: zenoh.Sample) -> None:
-        kind = "legit" if sample.payload.to_bytes().startswith(b"legit") else "junk"
+        data = sample.payload.to_bytes()
+        kind = "legit" if data == b"legit" else "junk" if data == b"junk" else "probe"
         with lock:
             got[kind] += 1
 
@@ -186,11 +187,14 @@ def test_an_outside_flood_is_cut_per_link_and_the_legit_publisher_keeps_its_rate
             receiver.declare_subscriber(key, on_sample)
             peers = {str(legit.zid()), str(outsider.zid())}
             assert _wait(lambda: peers <= {str(z) for z in receiver.info.peers_zid()}, 10.0)
-            assert _wait(lambda: (outsider.put(key, b"probe"), got["junk"] > 0)[1], 10.0)
-            assert _wait(lambda: (legit.put(key, b"legit probe"), got["legit"] > 0)[1], 10.0)
+            # Probes (not counted below) until both subscriptions have reached their senders.
+            assert _wait(lambda: (outsider.put(key, b"probe"), got["probe"] > 0)[1], 10.0)
+            n = got["probe"]
+            assert _wait(lambda: (legit.put(key, b"probe"), got["probe"] > n)[1], 10.0)
             tick = threading.Event()
+            tick.wait(0.2)  # the legit probes' rate stays under the cap (50 Hz)
             with lock:
-                got.update(legit=0, junk=0)
+                got.update(legit=0, junk=0)  # late probes count as probes
             block = zenoh.CongestionControl.BLOCK
             t0 = time.monotonic()
             for i in range(80):  # 1.6 s: a burst of 20 every 20 ms, a legit message every 200 ms
