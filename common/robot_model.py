@@ -15,12 +15,12 @@ Conventions:
       cylindrical part has length ``l`` (total length ``l + 2 r``), which gives the
       self-collision barrier smooth signed-distance gradients.
 
-Checked collision pairs are every pair of collision geometries minus
-    1. pairs on the same joint (same rigid body),
-    2. *adjacent* pairs: one geometry's joint is the nearest geometry-carrying ancestor joint of
-       the other's (links without geometry between them, e.g. a 3-joint shoulder, are skipped),
-    3. the explicit ``collision.ignore`` list (link or geometry names).
-The neutral posture must be free of contact for every checked pair.
+Checked collision pairs are chosen by geometry (:mod:`astro_teleop.common.collision_pairs`):
+every pair of geometries on two different bodies, except the configured ``collision.ignore``
+entries (``[a, b]`` or ``[a, b, reason]``, link or geometry names), the pairs of bodies joined
+by joints that are in contact at the neutral posture, and the pairs in contact in every one of a
+seeded set of random postures. Other pairs in contact at neutral are a config error.
+:attr:`RobotModel.ignored_pairs` lists each ignored pair with its reason.
 """
 
 from __future__ import annotations
@@ -33,6 +33,7 @@ import coal
 import numpy as np
 import pinocchio as pin
 
+from astro_teleop.common.collision_pairs import IgnoredPair, select_pairs
 from astro_teleop.common.config import ConfigError, load_toml, require_positive
 
 TaskType = Literal["pose", "orientation", "position_axis", "yaw", "posture", "relative_pose"]
@@ -157,8 +158,9 @@ class CollisionConfig:
     safety_margin_m: float = 0.0
     """Clearance the barrier keeps [m]: it acts on ``h - safety_margin_m``, so its log pole
     (before relaxation) sits at this signed distance instead of at contact."""
-    ignore: list[tuple[str, str]] = field(default_factory=list)
-    """Pairs never checked, by link name or geometry name (in addition to adjacent links)."""
+    ignore: list[tuple[str, ...]] = field(default_factory=list)
+    """Pairs never checked: ``[a, b]`` or ``[a, b, reason]`` by link or geometry name (on top of
+    the pairs in contact at neutral across a joint and those always in contact)."""
     cylinders_as_capsules: bool = True
     """Read URDF collision cylinders as capsules (URDF has no capsule element)."""
     barrier: BarrierConfig = field(default_factory=BarrierConfig)
@@ -361,6 +363,9 @@ class RobotModel:
     """Pose of the base frame in Pinocchio's world (``world_T_base``)."""
     collision_pairs: list[tuple[str, str]] = field(default_factory=list)
     """Checked pairs as geometry names, in the order of ``collision_model.collisionPairs``."""
+    ignored_pairs: list[IgnoredPair] = field(default_factory=list)
+    """Pairs of geometries on different bodies that are not checked, with the reason
+    (:mod:`astro_teleop.common.collision_pairs`)."""
 
     @property
     def nv(self) -> int:
@@ -495,7 +500,9 @@ def _build(config: RobotConfig, config_path: Path) -> RobotModel:
         for obj in collision_model.geometryObjects:
             if isinstance(obj.geometry, coal.Cylinder):
                 obj.geometry = coal.Capsule(obj.geometry.radius, 2.0 * obj.geometry.halfLength)
-    pairs = _checked_pairs(model, collision_model, config.collision.ignore)
+    pairs, ignored_pairs = select_pairs(
+        model, collision_model, q_neutral, q_lower, q_upper, config.collision.ignore
+    )
     for a, b in pairs:
         collision_model.addCollisionPair(pin.CollisionPair(a, b))
     collision_data = pin.GeometryData(collision_model)
@@ -503,17 +510,6 @@ def _build(config: RobotConfig, config_path: Path) -> RobotModel:
         (collision_model.geometryObjects[a].name, collision_model.geometryObjects[b].name)
         for a, b in pairs
     ]
-
-    if pairs:
-        pin.computeDistances(model, data, collision_model, collision_data, q_neutral)
-        for (a, b), res in zip(names, collision_data.distanceResults, strict=True):
-            if res.min_distance <= 0.0:
-                raise ConfigError(
-                    "collision.ignore",
-                    f"pair ({a}, {b}) is in contact at the neutral posture "
-                    f"(signed distance {res.min_distance:.4f} m); add it to the ignore list "
-                    "or change the neutral posture",
-                )
     return RobotModel(
         config=config,
         config_path=config_path,
@@ -532,6 +528,7 @@ def _build(config: RobotConfig, config_path: Path) -> RobotModel:
         a_max=np.full(len(joint_names), config.acceleration_limit_rad_s2),
         base_placement=base_placement,
         collision_pairs=names,
+        ignored_pairs=ignored_pairs,
     )
 
 
@@ -540,43 +537,3 @@ def _frame_id(model: pin.Model, name: str, key: str) -> int:
         valid = ", ".join(f.name for f in model.frames if f.name != "universe")
         raise ConfigError(key, f"unknown frame {name!r}; valid choices: {valid}")
     return int(model.getFrameId(name))
-
-
-def _checked_pairs(
-    model: pin.Model, geom_model: pin.GeometryModel, ignore: list[tuple[str, str]]
-) -> list[tuple[int, int]]:
-    """Geometry index pairs to check: all pairs minus same-body, adjacent and ignored ones."""
-    objects = list(geom_model.geometryObjects)
-    link_of = [model.frames[o.parentFrame].name for o in objects]
-    known = sorted(set(link_of) | {o.name for o in objects})
-    ignored: set[frozenset[str]] = set()
-    for k, (a, b) in enumerate(ignore):
-        for side, name in enumerate((a, b)):
-            if name not in known:
-                raise ConfigError(
-                    f"collision.ignore[{k}][{side}]",
-                    f"unknown link or geometry {name!r}; valid choices: {', '.join(known)}",
-                )
-        ignored.add(frozenset((a, b)))
-    with_geometry = {o.parentJoint for o in objects}
-
-    def geometry_ancestor(joint: int) -> int | None:
-        j = model.parents[joint] if joint > 0 else None
-        while j is not None:
-            if j in with_geometry:
-                return int(j)
-            j = model.parents[j] if j > 0 else None
-        return None
-
-    pairs = []
-    for a in range(len(objects)):
-        for b in range(a + 1, len(objects)):
-            ja, jb = objects[a].parentJoint, objects[b].parentJoint
-            if ja == jb or geometry_ancestor(ja) == jb or geometry_ancestor(jb) == ja:
-                continue
-            names_a = {link_of[a], objects[a].name}
-            names_b = {link_of[b], objects[b].name}
-            if any(frozenset((x, y)) in ignored for x in names_a for y in names_b):
-                continue
-            pairs.append((a, b))
-    return pairs

@@ -1,9 +1,9 @@
 """``astro-teleop robot``: what a robot config means, as the services will use it.
 
 Prints the robot's joints (limits), each operator joint set (what ``OperatorState.engaged_sets``
-names) with the tasks it engages, their trackers and the joints they may move, the grasp types
-and the checked collision pairs. Everything is derived from the loaded :class:`RobotModel`, so
-it is what the IK server and the bridge run with.
+names) with the tasks it engages, their trackers and the joints they may move, the grasp types,
+the checked collision pairs and the ignored ones with the reason of each. Everything is derived
+from the loaded :class:`RobotModel`, so it is what the IK server and the bridge run with.
 """
 
 from __future__ import annotations
@@ -51,6 +51,8 @@ def describe(robot: RobotModel) -> str:
     lines += ["", f"grasp types: {', '.join(cfg.grasp_types)}"]
     lines += ["", f"collision pairs checked: {len(robot.collision_pairs)}"]
     lines += [f"  {a} - {b}" for a, b in robot.collision_pairs]
+    lines += ["", f"collision pairs ignored: {len(robot.ignored_pairs)}"]
+    lines += [f"  {p.a} - {p.b}: {p.reason}" for p in robot.ignored_pairs]
     return "\n".join(lines)
 
 

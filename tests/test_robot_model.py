@@ -62,19 +62,21 @@ def test_pairs_skip_same_body_adjacent_and_ignored(ik_astro: RobotModel) -> None
     names = {frozenset(p) for p in ik_astro.collision_pairs}
     for pair in gm.collisionPairs:
         assert objects[pair.first].parentJoint != objects[pair.second].parentJoint
-    # Adjacent through geometry-less shoulder links, and the config's ignore list.
+    # In contact at neutral across a joint (shoulder housing, elbow), and the config's ignores.
     assert frozenset(("torso_link_1", "left_upper_arm_0")) not in names
     assert frozenset(("left_upper_arm_0", "left_forearm_0")) not in names
-    assert frozenset(("base_link_0", "head_link_0")) not in names
+    assert frozenset(("left_forearm_0", "left_hand_0")) not in names
     # Checked: hand vs torso, hand vs head, hand vs other hand, hand vs own upper arm.
     for pair in [
         ("torso_link_1", "left_hand_0"),
         ("left_hand_0", "head_link_0"),
         ("left_hand_0", "right_hand_0"),
         ("left_upper_arm_0", "left_hand_0"),
+        ("torso_link_0", "left_upper_arm_0"),
+        ("base_link_0", "head_link_0"),
     ]:
         assert frozenset(pair) in names
-    assert len(ik_astro.collision_pairs) == len(gm.collisionPairs) == 65
+    assert len(ik_astro.collision_pairs) == len(gm.collisionPairs) == 77
 
 
 def test_builtin_config_and_unknown_name() -> None:
