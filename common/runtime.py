@@ -25,6 +25,7 @@ import zenoh
 from astro_teleop.common.clock import WALL_CLOCK, Clock
 from astro_teleop.common.keys import Keys
 from astro_teleop.common.messages import (
+    MAX_MESSAGE_BYTES,
     DropCounter,
     MessageError,
     StageLatency,
@@ -264,7 +265,13 @@ class Inbox(Generic[M]):
         self.count = 0
 
     def on_sample(self, sample: zenoh.Sample) -> None:
-        """Zenoh subscriber callback."""
+        """Zenoh subscriber callback. An oversize payload is refused before it is copied."""
+        size_b = len(sample.payload)  # no copy
+        if size_b > MAX_MESSAGE_BYTES:
+            tag = getattr(self.msg_type, "TYPE", "message")
+            reason = f"payload of {size_b} bytes exceeds {MAX_MESSAGE_BYTES}"
+            self.drops.drop(f"malformed_{tag}", MessageError("", reason, "too_large"))
+            return
         self.receive(sample.payload.to_bytes(), now_ns(), str(sample.key_expr))
 
     def receive(self, payload: bytes, t_ns: int, where: str = "") -> Received[M] | None:

@@ -109,29 +109,37 @@ def rig() -> Rig:
     return r
 
 
+CHASE_TICKS = 25  # 100 ms: the commands accelerate within the robot's acceleration limit
+
+
+def _chase(r: Rig, first: float) -> float:
+    """Largest |qdot| [rad/s] over a first tick (its value given) and CHASE_TICKS more."""
+    return max([first, *(r.tick() for _ in range(CHASE_TICKS))])
+
+
 def _moving_speed(r: Rig) -> float:
     """How fast the IK chases a 0.3 m hand motion made at once (reference: no gap)."""
     r.hand_dx_m += 0.3
-    return r.tick()
+    return _chase(r, r.tick())
 
 
 def test_a_hand_motion_without_a_gap_is_followed(rig: Rig) -> None:
-    assert _moving_speed(rig) > 0.5, "the reference motion does not move the arm"
+    assert _moving_speed(rig) > 0.1, "the reference motion does not move the arm"
     assert rig.ik.counters.reanchors == 0
 
 
 def test_after_its_loop_stalled_the_ik_reanchors_instead_of_catching_up(rig: Rig) -> None:
     rig.hand_dx_m += 0.3  # the operator moved while this process was stopped
-    fastest = rig.tick(gap_ns=500 * MS)  # the robot still reports following
+    fastest = _chase(rig, rig.tick(gap_ns=500 * MS))  # the robot still reports following
     assert rig.ik.counters.reanchors == 1
     assert fastest < 1e-6, f"the IK caught up on the gap at {fastest:.2f} rad/s"
     # And it follows the operator again from there.
-    assert _moving_speed(rig) > 0.5
+    assert _moving_speed(rig) > 0.1
 
 
 def test_after_the_robot_held_the_ik_reanchors(rig: Rig) -> None:
     rig.hand_dx_m += 0.3
     # The bridge held (watchdog, fault, lost commander) for a moment, then followed again.
-    fastest = rig.tick(modes=("holding", "following"))
+    fastest = _chase(rig, rig.tick(modes=("holding", "following")))
     assert rig.ik.counters.reanchors == 1
     assert fastest < 1e-6, f"the IK caught up after the hold at {fastest:.2f} rad/s"
