@@ -70,6 +70,9 @@ class RecorderConfig(ServiceBase):
         queue_max_mb: ... and bytes it may hold [MB, 1e6 B] (memory stays bounded under a
             flood of large messages).
         diagnostics_rate_hz: rate of ``recorder/diagnostics`` [Hz].
+        niceness: added to the process's nice value at start (0..19): on a machine shared
+            with the control loop the recorder yields the CPU to it, and its queue absorbs
+            the delay [1].
         rotation: the ``[rotation]`` table.
         foxglove: the ``[foxglove]`` table.
         zenoh: as every service's, except that Zenoh's ingress rate limit is off by default
@@ -89,6 +92,7 @@ class RecorderConfig(ServiceBase):
     queue_size: int = 20_000
     queue_max_mb: float = 256.0
     diagnostics_rate_hz: float = 2.0
+    niceness: int = 10
     rotation: RotationConfig = field(default_factory=RotationConfig)
     foxglove: FoxgloveConfig = field(default_factory=FoxgloveConfig)
 
@@ -96,6 +100,8 @@ class RecorderConfig(ServiceBase):
         require_positive(
             self, ("chunk_size_kb", "chunk_duration_ms", "diagnostics_rate_hz", "queue_max_mb")
         )
+        if not 0 <= self.niceness <= 19:
+            raise ConfigError("niceness", f"must be within 0..19, got {self.niceness}")
         if self.queue_size < 1:
             raise ConfigError("queue_size", f"must be >= 1, got {self.queue_size}")
 

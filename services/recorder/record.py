@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 import threading
 import time
@@ -202,6 +203,8 @@ def run(args: argparse.Namespace) -> int:
     # keep Zenoh's callback threads (and the socket reads behind them) waiting that long.
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     config = load_toml(RecorderConfig, args.config, record_overrides(args))
+    if config.niceness:
+        os.nice(config.niceness)
     net = config.network
     keys = net.keys()
     robot_toml = (
