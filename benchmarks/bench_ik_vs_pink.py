@@ -14,13 +14,22 @@ SelfCollisionBarrier over all checked pairs, solver piqp. Differences pink canno
 its tasks move all joints (no per-task joint sets), its costs are in the frame's local axes,
 its barrier is a CBF inequality rather than a cost.
 
-The two runs are interleaved step by step so that both see the same machine load.
+Both IKs' commands are also fed, as the IK server sends them (``position_rad = q_next``,
+``velocity_rad_s = qdot``), through the bridge's ``MotionLimiter`` with the robot's limits:
+the *executed* reference is what the robot does. The benchmark reports its minimum signed
+distance, the largest commanded acceleration, and how far the executed reference left the
+commanded path. A third run, TeleopIk with its safety rows switched off (an ablation), gives
+the step time the safety layer costs; its distances show what the rows add.
+
+The runs are interleaved step by step so that all see the same machine load.
 
 Run:  python benchmarks/bench_ik_vs_pink.py [--steps 1500] [--dt 0.004] [--safety-margin-m 0.02]
-Prints side by side, for both: per-step median and p99 [ms] and their ratio, the minimum signed
-distance reached over the run (same checked pairs) and the mean palm-to-target distance (the
-clearance / reach trade-off), plus the 1-minute load average. ``--safety-margin-m`` and
-``--barrier-weight`` override TeleopIk's barrier for trade-off studies.
+Prints side by side: per-step median and p99 [ms] and the ratios, the minimum signed distance
+of the commands and of the executed reference (same checked pairs), the mean palm-to-target
+distance (the clearance / reach trade-off), the largest commanded acceleration and reference
+deviation, the steps with safety rows and the largest slack, plus the 1-minute load average.
+``--safety-margin-m`` and ``--barrier-weight`` override TeleopIk's barrier for trade-off
+studies.
 """
 
 from __future__ import annotations
@@ -37,6 +46,8 @@ import pinocchio as pin
 
 from astro_teleop.common.robot_model import RobotModel, builtin_robot_config, load_robot
 from astro_teleop.services.ik_server.ik import TeleopIk
+from astro_teleop.services.robot_bridge.limiter import MotionLimiter
+from astro_teleop.services.robot_bridge.spec import RobotSpec
 
 Run = Generator[None, None, dict]
 """A closed-loop run: one control step per ``next()``, the results dict when exhausted."""
@@ -105,18 +116,65 @@ def _hand_error_m(ik: TeleopIk, q: np.ndarray, targets: dict[str, pin.SE3]) -> f
     )
 
 
-def run_teleop_ik(robot: RobotModel, steps: int, dt_s: float, period_s: float) -> Run:
-    """Closed-loop run of TeleopIk, one step per ``next()``; returns times [s], min distance [m]."""
-    ik = TeleopIk(robot, dt_s=dt_s)
+class Executed:
+    """The bridge's limiter fed with an IK's commands: the executed reference and its errors."""
+
+    def __init__(self, robot: RobotModel, ik: TeleopIk, dt_s: float) -> None:
+        self.ik, self.dt_s = ik, dt_s
+        self.limiter = MotionLimiter(RobotSpec.from_robot_model(robot))
+        self.limiter.reset(robot.q_neutral)
+        self.qdot_prev = np.zeros(robot.nv)
+        self.min_distance_m = math.inf
+        self.max_accel_rad_s2 = 0.0
+        self.max_deviation_rad = 0.0
+
+    def command(self, q_next: np.ndarray, qdot: np.ndarray) -> None:
+        """One command (as the IK server sends it) through the limiter, then checked."""
+        dt = self.dt_s
+        self.max_accel_rad_s2 = max(
+            self.max_accel_rad_s2, float(np.max(np.abs(qdot - self.qdot_prev))) / dt
+        )
+        self.qdot_prev = qdot
+        ref, _ = self.limiter.step(dt, q_next, qdot)
+        deviation = float(np.max(np.abs(ref - q_next - qdot * dt)))
+        self.max_deviation_rad = max(self.max_deviation_rad, deviation)
+        self.min_distance_m = min(self.min_distance_m, float(self.ik.pair_distances(ref).min()))
+
+    def results(self) -> dict:
+        return {
+            "executed_min_distance_m": self.min_distance_m,
+            "max_accel_rad_s2": self.max_accel_rad_s2,
+            "max_deviation_rad": self.max_deviation_rad,
+        }
+
+
+class _NoSafetyRows(TeleopIk):
+    """Ablation: TeleopIk without its safety rows (benchmark only, to time their cost)."""
+
+    def __init__(self, robot: RobotModel, dt_s: float) -> None:
+        super().__init__(robot, dt_s)
+        self.safety.within_reach = lambda h, *args, **kwargs: np.zeros(0, dtype=np.intp)
+
+
+def run_teleop_ik(
+    robot: RobotModel, steps: int, dt_s: float, period_s: float, safety: bool = True
+) -> Run:
+    """Closed-loop run of TeleopIk, one step per ``next()``; returns times [s], distances [m]."""
+    ik = TeleopIk(robot, dt_s=dt_s) if safety else _NoSafetyRows(robot, dt_s)
+    executed = Executed(robot, ik, dt_s)
     q = robot.q_neutral.copy()
     start = ik.task_poses(q)
     times, min_d, hand_errors = [], math.inf, []
+    row_steps, max_slack = 0, 0.0
     for k in range(steps):
         targets = scripted_targets(start, k * dt_s, period_s)
         t0 = time.perf_counter()
         out = ik.step(q, targets)
         times.append(time.perf_counter() - t0)
         q = out.q_next
+        row_steps += out.safety_rows > 0
+        max_slack = max(max_slack, out.max_slack_m_s)
+        executed.command(out.q_next, out.qdot)
         min_d = min(min_d, float(ik.pair_distances(q).min()))
         hand_errors.append(_hand_error_m(ik, q, targets))
         yield
@@ -125,6 +183,9 @@ def run_teleop_ik(robot: RobotModel, steps: int, dt_s: float, period_s: float) -
         "min_distance_m": min_d,
         "failures": ik.failures,
         "hand_error_m": float(np.mean(hand_errors)),
+        "safety_row_steps": row_steps,
+        "max_slack_m_s": max_slack,
+        **executed.results(),
     }
 
 
@@ -175,6 +236,7 @@ def run_pink(robot: RobotModel, steps: int, dt_s: float, period_s: float) -> Run
     # was infeasible in most steps of this script and the robot ended in collision.
     barrier = SelfCollisionBarrier(n_collision_pairs=len(geom_model.collisionPairs), d_min=0.0)
     limits = [ConfigurationLimit(model), VelocityLimit(model, robot.v_max)]
+    executed = Executed(robot, ik, dt_s)
     times, min_d, failures, hand_errors = [], math.inf, 0, []
     for k in range(steps):
         targets = scripted_targets(start, k * dt_s, period_s)
@@ -197,6 +259,7 @@ def run_pink(robot: RobotModel, steps: int, dt_s: float, period_s: float) -> Run
             failures += 1
         q = pin.integrate(model, q, velocity * dt_s)
         times.append(time.perf_counter() - t0)
+        executed.command(q, velocity)
         min_d = min(min_d, float(ik.pair_distances(q).min()))
         hand_errors.append(_hand_error_m(ik, q, targets))
         yield
@@ -205,6 +268,9 @@ def run_pink(robot: RobotModel, steps: int, dt_s: float, period_s: float) -> Run
         "min_distance_m": min_d,
         "failures": failures,
         "hand_error_m": float(np.mean(hand_errors)),
+        "safety_row_steps": math.nan,
+        "max_slack_m_s": math.nan,
+        **executed.results(),
     }
 
 
@@ -246,12 +312,13 @@ def main() -> None:
         f"{col.barrier.horizon_s * 1e3:g} ms"
     )
     load_before = _load_1min()
-    # Interleaved step by step, so both see the same machine load (these VMs are shared).
+    # Interleaved step by step, so all see the same machine load (these VMs are shared).
     runs = [
         run_teleop_ik(robot, args.steps, args.dt, args.period),
         run_pink(robot, args.steps, args.dt, args.period),
+        run_teleop_ik(robot, args.steps, args.dt, args.period, safety=False),
     ]
-    results: list[dict] = [{}, {}]
+    results: list[dict] = [{}, {}, {}]
     gc.disable()
     try:
         while not all(results):
@@ -264,31 +331,40 @@ def main() -> None:
                     results[i] = done.value
     finally:
         gc.enable()
-    ours, theirs = results
     stats = []
-    for res in (ours, theirs):
+    for res in results:
         t_ms = res["times"] * 1e3
         stats.append(
             {
                 "median step [ms]": float(np.median(t_ms)),
                 "p99 step [ms]": float(np.percentile(t_ms, 99)),
                 "min signed distance [mm]": res["min_distance_m"] * 1e3,
+                "executed min distance [mm]": res["executed_min_distance_m"] * 1e3,
                 "mean hand-target distance [mm]": res["hand_error_m"] * 1e3,
+                "max commanded accel [rad/s2]": res["max_accel_rad_s2"],
+                "max executed deviation [mrad]": res["max_deviation_rad"] * 1e3,
+                "steps with safety rows": float(res["safety_row_steps"]),
+                "max safety slack [m/s]": res["max_slack_m_s"],
                 "failed solves": float(res["failures"]),
             }
         )
+    a_max = float(robot.a_max.max())
     print(f"load average (1 min): {load_before:.2f} before, {_load_1min():.2f} after")
-    print(f"{'':32s} {'TeleopIk':>10s} {'pink 4.4':>10s}")
+    print(f"robot acceleration limit: {a_max:g} rad/s^2 (the bridge's limiter enforces it)")
+    print(f"{'':32s} {'TeleopIk':>10s} {'pink 4.4':>10s} {'no rows':>10s}")
     for key in stats[0]:
-        print(f"{key:32s} {stats[0][key]:10.3f} {stats[1][key]:10.3f}")
-    med = stats[1]["median step [ms]"] / stats[0]["median step [ms]"]
-    p99 = stats[1]["p99 step [ms]"] / stats[0]["p99 step [ms]"]
+        print(f"{key:32s} " + " ".join(f"{st[key]:10.3f}" for st in stats))
+    ours, theirs, ablation = stats
+    med = theirs["median step [ms]"] / ours["median step [ms]"]
+    p99 = theirs["p99 step [ms]"] / ours["p99 step [ms]"]
     print(f"{'ratio pink / TeleopIk':32s} median {med:.1f}x, p99 {p99:.1f}x")
-    closer = stats[0]["min signed distance [mm]"] < stats[1]["min signed distance [mm]"]
+    cost = ours["median step [ms]"] - ablation["median step [ms]"]
+    print(f"{'safety rows cost (median)':32s} {cost * 1e3:+.0f} us")
+    closer = ours["executed min distance [mm]"] < theirs["executed min distance [mm]"]
     print(
-        "TeleopIk came closer to collision than pink"
+        "TeleopIk's executed trajectory came closer to collision than pink's"
         if closer
-        else "TeleopIk never came closer to collision than pink"
+        else "TeleopIk's executed trajectory never came closer to collision than pink's"
     )
 
 
