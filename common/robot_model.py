@@ -277,7 +277,7 @@ class RobotConfig:
     """Fraction of the URDF velocity limits the IK may use."""
     acceleration_limit_rad_s2: float = 10.0
     """Joint acceleration limit of every setpoint the robot executes [rad/s^2]: the bridge's
-    limiter enforces it (the one key for it; ``ik.max_acceleration_rad_s2`` should match)."""
+    limiter enforces it, and the IK commands within ``ik.acceleration_share`` of it."""
     package_dirs: list[Path] = field(default_factory=list)
     """Extra mesh search directories, relative to the TOML file (the URDF's folder is added)."""
     hand_lock_task: str = ""
