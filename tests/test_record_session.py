@@ -133,7 +133,7 @@ def _check(value: Any, schema: dict[str, Any], defs: dict[str, Any], path: str =
 def test_every_message_decodes_and_matches_its_channels_schema(session: Path) -> None:
     seen: dict[str, int] = {}
     with open(session, "rb") as f:
-        reader = make_reader(f)
+        reader = make_reader(f, validate_crcs=True)  # every chunk's CRC checked as it is read
         summary = reader.get_summary()
         assert summary is not None and summary.statistics is not None
         assert summary.statistics.message_count > 10_000

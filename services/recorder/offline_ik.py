@@ -51,9 +51,10 @@ from astro_teleop.services.recorder.reader import Recorded
 
 DEFAULT_STEP_NS = 1_000_000
 """Step time assumed when the recording has no IK diagnostics [ns]."""
-RESTART_WINDOW_NS = (80_000_000, 10_000_000)
-"""Joint states considered for a restart: received this long before / after its estimated
-start [ns] (a loaded machine's step can take tens of ms)."""
+RESTART_WINDOW_NS = (20_000_000, 10_000_000)
+"""Joint states considered for a restart: received from this long before the previous
+command's stamp to this long after the restarting command's [ns] (margins for the recorder
+and the IK receiving a state at slightly different times)."""
 
 
 @dataclass
@@ -101,6 +102,8 @@ class _Attempt:
     dq_rad: np.ndarray
     restarted: bool
     notes: list[str]
+    unrecorded_state: bool = False
+    """A restart from a joint state the recorder did not receive."""
 
     @property
     def max_dq_rad(self) -> float:
@@ -305,6 +308,13 @@ class OfflineIk:
                         attempt = other
                     else:
                         _restore(server, first_try)
+                if attempt.unrecorded_state and attempt.max_dq_rad > self.tolerance_rad:
+                    why = "restart from a joint state not in the recording"
+                    result.steps.append(_skipped(cmd, why))
+                    result.restarts += 1
+                    unknown_anchors = set()
+                    prev = self._carry(server, cmd)
+                    continue
                 notes = attempt.notes
                 if attempt.restarted:
                     result.restarts += 1
@@ -363,12 +373,16 @@ class OfflineIk:
         if restarted:
             # Which joint state was the latest at this step is not on the wire: the one the
             # recorded command starts from (within a few ms of the estimate).
-            chosen = self._restart_state(t_start, cmd)
+            chosen = self._restart_state(t_start, cmd, prev)
             why = "the latest state fed: none recorded near it"
+            unrecorded = chosen is None
             if chosen is not None:
-                server.q_cmd, v_meas, why = chosen
+                server.q_cmd, v_meas, why, residual = chosen
                 server.ik.reset_motion(v_meas)
+                unrecorded = residual > self.tolerance_rad
             notes.append(f"restart from measured state ({why})")
+        else:
+            unrecorded = False
         consecutive = prev is not None and prev.header.seq == cmd.header.seq - 1
         if restarted or not consecutive:
             q0 = np.asarray(server.q_cmd, dtype=float)
@@ -376,17 +390,23 @@ class OfflineIk:
             q0 = np.asarray(prev.position_rad, dtype=float)  # type: ignore[union-attr]
         step = _run_step(server, frame, fresh, self._dt_s(cmd, q0, prev))
         dq = np.abs(np.asarray(server.q_cmd) - np.asarray(cmd.position_rad))
-        return _Attempt(step, dq, restarted, notes)
+        return _Attempt(step, dq, restarted, notes, unrecorded)
 
-    def _restart_state(self, t_start: int, cmd: JointCommand) -> tuple[np.ndarray, np.ndarray, str]:
-        """The measured state a restart at ``t_start`` started from: among the joint states
-        received from ``RESTART_WINDOW_NS[0]`` before to ``[1]`` after it, the one from which
-        the recorded command is one integration step along its own velocity (residual ~1e-16
-        for the right one)."""
+    def _restart_state(
+        self, t_start: int, cmd: JointCommand, prev: JointCommand | None
+    ) -> tuple[np.ndarray, np.ndarray, str, float] | None:
+        """The measured state a restart started from, and its residual [rad].
+
+        The step began after the previous command was published and before this one, so the
+        state was the latest at some instant in between: among the joint states received from
+        ``RESTART_WINDOW_NS[0]`` before the previous command to ``[1]`` after this one, the
+        one from which the recorded command is one integration step along its own velocity
+        (residual ~1e-16 for the right one; a larger one: that state was not recorded)."""
         from astro_teleop.common.messages import JointState
 
-        lo = bisect.bisect_left(self._times, t_start - RESTART_WINDOW_NS[0])
-        hi = bisect.bisect_right(self._times, t_start + RESTART_WINDOW_NS[1])
+        since = prev.header.stamp_ns if prev is not None else t_start
+        lo = bisect.bisect_left(self._times, since - RESTART_WINDOW_NS[0])
+        hi = bisect.bisect_right(self._times, cmd.header.stamp_ns + RESTART_WINDOW_NS[1])
         q_rec = np.asarray(cmd.position_rad, dtype=float)
         qdot = np.asarray(cmd.velocity_rad_s, dtype=float)
         best: tuple[float, np.ndarray, np.ndarray] | None = None
@@ -409,7 +429,7 @@ class OfflineIk:
                 best = (residual, q, np.asarray(st.velocity_rad_s, dtype=float))
         if best is None:
             return None
-        return best[1], best[2], f"state chosen among {n}, residual {best[0]:.1e} rad"
+        return best[1], best[2], f"state chosen among {n}, residual {best[0]:.1e} rad", best[0]
 
     @staticmethod
     def _carry(server: IkServer, cmd: JointCommand) -> JointCommand | None:
@@ -435,11 +455,21 @@ class OfflineIk:
         qdot = np.asarray(cmd.velocity_rad_s, dtype=float)
         n2 = float(qdot @ qdot)
         if n2 > 1e-18 and q0.shape == qdot.shape:
-            dt = float((np.asarray(cmd.position_rad) - q0) @ qdot) / n2
+            q_rec = np.asarray(cmd.position_rad, dtype=float)
+            dt = float((q_rec - q0) @ qdot) / n2
+            for bound in (lo, period):
+                if abs(dt - bound) <= 1e-9 * period:
+                    dt = bound
+            return _exact_dt(q0, qdot, q_rec, min(max(dt, lo), period))
         elif prev is not None:
             dt = (cmd.header.stamp_ns - prev.header.stamp_ns) * 1e-9
         else:
             dt = period
+        # The IK's dt is exactly a clip bound when its loop was on time or woke early: the
+        # fit is within ~1e-16 relative of it, and the bound itself is what it integrated with.
+        for bound in (lo, period):
+            if abs(dt - bound) <= 1e-9 * period:
+                return bound
         return min(max(dt, lo), period)
 
     @staticmethod
@@ -462,6 +492,26 @@ def _run_step(server: IkServer, frame: TrackerFrame | None, fresh: bool, dt_s: f
     if "dt_s" in inspect.signature(server._step).parameters:
         return server._step(frame, fresh, dt_s)
     return server._step(frame, fresh)
+
+
+EXACT_DT_ULPS = 2048
+"""Floats either side of the fitted dt searched for the one that integrates exactly."""
+
+
+def _exact_dt(q0: np.ndarray, qdot: np.ndarray, q_rec: np.ndarray, dt: float) -> float:
+    """The float ``dt`` nearest the fit for which ``q0 + qdot * dt`` (IEEE doubles, as
+    ``pin.integrate`` computes it for revolute joints) is the recorded ``q_rec`` bit for bit;
+    the fit itself when no float within :data:`EXACT_DT_ULPS` is. The residual error of the
+    fit is a few hundred ulps: harmless for the positions, but the collision barrier's
+    non-smooth distances can amplify it over many steps."""
+    if np.array_equal(q0 + qdot * dt, q_rec):
+        return dt
+    base = np.array([dt]).view(np.int64)[0]
+    candidates = (base + np.arange(-EXACT_DT_ULPS, EXACT_DT_ULPS + 1)).view(np.float64)
+    exact = np.flatnonzero(np.all(q0[None, :] + qdot[None, :] * candidates[:, None] == q_rec, 1))
+    if exact.size == 0:
+        return dt
+    return float(candidates[exact[np.argmin(np.abs(exact - EXACT_DT_ULPS))]])
 
 
 def _follow(server: IkServer, cmd: JointCommand) -> None:
