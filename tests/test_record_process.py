@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
 import threading
 import time
 from pathlib import Path
@@ -20,7 +21,7 @@ from test_record_support import ROOT, RecorderWatch, ScriptedStack, lossless_rou
 
 from astro_teleop.common.keys import Keys
 from astro_teleop.common.messages import JointState, decode
-from astro_teleop.services.recorder.reader import RecordingFile, recover
+from astro_teleop.services.recorder.reader import RecordingFile
 
 KEYS = Keys()
 
@@ -147,8 +148,12 @@ def test_a_killed_recorder_leaves_a_file_readable_up_to_its_last_chunk(tmp_path:
         except Exception as exc:  # the truncated last record
             assert type(exc).__name__ == "EndOfFile", exc
     assert n >= len(states)
-    recovered = tmp_path / "recovered.mcap"
-    assert recover(out, recovered) >= len(states)
+    fixed_run = subprocess.run(
+        [*CLI, "record", "--recover", str(out)], capture_output=True, text=True, timeout=120
+    )
+    assert fixed_run.returncode == 0, fixed_run.stdout + fixed_run.stderr
+    recovered = tmp_path / "killed-recovered.mcap"
+    assert f"to {recovered}" in fixed_run.stdout
     fixed = RecordingFile(recovered)
     assert fixed.complete
     assert [m.data for m in fixed.messages([KEYS.joint_state])] == [m.data for m in states]

@@ -48,6 +48,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--duration-s", type=float, default=0.0, help="stop by itself after this long [s]"
     )
     g.add_argument("--no-foxglove", action="store_true", help="no derived Foxglove channels")
+    g.add_argument(
+        "--recover",
+        metavar="KILLED.mcap",
+        help="instead of recording: write a killed recorder's file again, finalised, as "
+        "<name>-recovered.mcap (every complete chunk), and exit",
+    )
 
 
 def record_overrides(args: argparse.Namespace) -> dict[str, Any]:
@@ -199,6 +205,14 @@ def run(args: argparse.Namespace) -> int:
     from astro_teleop.services.recorder.writer import RecordingWriter
 
     setup_logging(args.log_level)
+    if getattr(args, "recover", None):
+        from astro_teleop.services.recorder.reader import recover
+
+        src = Path(args.recover)
+        dst = src.with_name(f"{src.stem}-recovered{src.suffix or '.mcap'}")
+        n = recover(src, dst)
+        print(f"recovered {n} messages from {src} to {dst}", flush=True)
+        return 0
     # The writer thread computes in batches; Python's default switch interval (5 ms) would
     # keep Zenoh's callback threads (and the socket reads behind them) waiting that long.
     sys.setswitchinterval(SWITCH_INTERVAL_S)
