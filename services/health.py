@@ -36,7 +36,7 @@ from astro_teleop.common.messages import Diagnostics, MessageError, decode
 from astro_teleop.common.runtime import NetworkConfig, add_common_arguments, common_overrides
 from astro_teleop.common.zenoh_session import ZenohConfig, build_zenoh_config
 
-TARGETS: tuple[str, ...] = ("router", *SERVICES, "recorder")
+TARGETS: tuple[str, ...] = ("router", *SERVICES)
 
 
 def _client_zenoh() -> ZenohConfig:

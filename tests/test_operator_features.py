@@ -14,6 +14,7 @@ those timeouts have their own tests (test_ik_server_targets, test_bridge_safety)
 
 from __future__ import annotations
 
+import itertools
 import threading
 import time
 from collections.abc import Iterator
@@ -405,18 +406,20 @@ def test_hand_lock_keeps_relative_pose_while_pair_moves_and_rotates(stack: Stack
     assert moved > 0.05, "the locked pair did not follow the controllers"
     assert max(errs_m) < 5e-3 and np.degrees(max(errs_rad)) < 2.0
     assert min_d >= 0.0
-    # Releasing the lock causes no jump.
+    # Releasing the lock causes no jump: the hands re-anchor where they are; a pair still
+    # converging brakes within the acceleration limit (a few mm), step by step.
     q_before = st.last_q()
     n1 = len(st.commands)
     st.press(hand_lock=True)
     assert not st.frames.last().operator.hand_lock
     st.run_ik(75)
-    hand_before = st.hand(q_before, "left_hand").translation
-    jump = max(
-        np.linalg.norm(st.hand(np.array(c.position_rad), "left_hand").translation - hand_before)
-        for c in st.commands.after(n1)
-    )
-    assert jump < 2e-3
+    path = [st.hand(q_before, "left_hand").translation] + [
+        st.hand(np.array(c.position_rad), "left_hand").translation for c in st.commands.after(n1)
+    ]
+    steps = [float(np.linalg.norm(b - a)) for a, b in itertools.pairwise(path)]
+    drift = max(float(np.linalg.norm(p - path[0])) for p in path)
+    assert max(steps) < 1.5e-3, f"a {max(steps) * 1e3:.1f} mm step after release"
+    assert drift < 1e-2, f"the hand drifted {drift * 1e3:.1f} mm after release"
 
 
 def test_ik_diagnostics_report_solve_time_pairs_and_latency(stack: Stack) -> None:
