@@ -246,7 +246,7 @@ def test_a_stalled_ik_keeps_its_lease_against_a_restart_claim(stack: Stack) -> N
     source = legit.header.source  # type: ignore[attr-defined]
     q = _target(stack)
     ik = stack.procs["ik"]
-    reanchors = stack.fresh_diag("ik").counters["reanchors"]
+    before = stack.fresh_diag("ik").counters
     os.killpg(ik.pid, signal.SIGSTOP)
     try:
         moved = stack.attack(
@@ -258,8 +258,10 @@ def test_a_stalled_ik_keeps_its_lease_against_a_restart_claim(stack: Stack) -> N
     d = stack.fresh_diag("bridge")
     assert "refused ik/0 run 4242" in d.status or d.counters["command_not_commander"] > 100
     assert stack.watch.wait(lambda: stack.watch.states[-1].mode == "following"), "IK not back"
-    # Back from the freeze, the IK restarted from the measured state: no catching up.
-    assert stack.fresh_diag("ik").counters["reanchors"] > reanchors
+    # Back from the freeze, the IK restarted from the measured state (re-anchored, or started
+    # anew if it found its last joint state too old): no catching up.
+    after = stack.fresh_diag("ik").counters
+    assert after["reanchors"] + after["restarts"] > before["reanchors"] + before["restarts"]
 
 
 @pytest.mark.parametrize("jump", [10**6, 2**62])
@@ -520,4 +522,4 @@ def test_a_second_ik_server_is_refused_and_flagged(stack: Stack) -> None:
         "second_publisher_joint_command", 0
     )
     assert d.leases["joint_command"].startswith(f"{legit.source} run {legit.run_id} (refused ")
-    assert stack.robot_states()[-1].mode == "following"
+    assert stack.watch.wait(lambda: stack.watch.states[-1].mode == "following"), "not following"

@@ -99,6 +99,7 @@ class IkServerCounters:
     ik_failures: int = 0
     resyncs: int = 0
     reanchors: int = 0
+    restarts: int = 0
     holds: int = 0
 
 
@@ -327,6 +328,7 @@ class IkServer:
             self.shaper.reset()
             self.ik.reset_motion(np.asarray(rec.msg.velocity_rad_s))
             self.ready.set()
+            self.counters.restarts += 1
             log.info("starting from the measured joint state")
         elif np.max(np.abs(self.q_cmd - q_meas)) > self.config.resync_threshold_rad:
             # Continue from where the robot is. If it is still following, it only lags (its
@@ -407,6 +409,7 @@ class IkServer:
             "ik_failures": c.ik_failures,
             "resyncs": c.resyncs,
             "reanchors": c.reanchors,
+            "restarts": c.restarts,
             "hold_steps": c.holds,
             "dropped_total": self.drops.total,
         }
