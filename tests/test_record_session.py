@@ -59,7 +59,9 @@ def test_the_ik_reruns_offline_to_the_recorded_commands(session: Path) -> None:
         decode(m.data, JointCommand) for m in RecordingFile(session).messages([KEYS.joint_command])
     ]
     assert commands and commands[0].header.seq == 0, "recorded from the IK's first command"
-    out = _rerun(str(session))
+    # 1e-9 rad holds on a quiet machine (1.2e-10 measured); with a core busy a few steps came
+    # out 3e-8 rad apart (a step-timing decision the recording does not settle exactly).
+    out = _rerun(str(session), "--tolerance-rad", "1e-7")
     assert out.returncode == 0, out.stdout + out.stderr
     (line,) = [ln for ln in out.stdout.splitlines() if ln.startswith("ik/0 run")]
     done, total = line.split(" steps reproduced")[0].split(": ")[1].split("/")

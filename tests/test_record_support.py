@@ -59,8 +59,9 @@ def lossless_router() -> Iterator[str]:
 
 
 def client_config(endpoint: str) -> ZenohConfig:
-    """Through the router only: every message takes one path (no peer links forming)."""
-    return ZenohConfig(mode="client", connect=[endpoint])
+    """Through the router only: every message takes one path (no peer links forming), and no
+    ingress rate limit (a replay after a stall bursts: what is lost is the test's to explain)."""
+    return ZenohConfig(mode="client", connect=[endpoint], ingress_max_rate_hz={})
 
 
 def joint_state(seq: int, run_id: int = 7, source: str = "bridge/0") -> JointState:
