@@ -227,7 +227,8 @@ class IkServer:
         diag_seq: SequenceCounter,
     ) -> None:
         node = self._node
-        assert node is not None
+        if node is None:
+            raise RuntimeError("_serve runs inside run(), which opens the service node")
         node.announce()
         log.info(
             "IK server for %s at %.0f Hz on %s",
