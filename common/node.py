@@ -13,6 +13,10 @@ Every service (gateway, IK server, bridge, preview) goes through a :class:`Servi
   :class:`~astro_teleop.common.runtime.LivelinessWatch` of every service's token, which leases
   use to keep a stalled but living holder.
 - ``diagnostics_due()``: the diagnostics timer; ``leases()``: who holds each leased key.
+- with mutual TLS (``tls``), the router's grant for the service's role, asked at once
+  (:func:`~astro_teleop.common.access.require_access`): a certificate the router admits as
+  nothing stops the service with the reason; a publisher on a key the role may not put is an
+  error, or, declared ``optional``, counts its refused puts (``acl_refused_put_<key>``).
 
 Leaving the ``with`` block undeclares everything, the token first (so a successor's lease
 starts as soon as possible), whatever the exit. A fifth service gets all of this by using it.
@@ -27,9 +31,12 @@ from typing import Any, TypeVar
 
 import zenoh
 
+from astro_teleop.common.access import SERVICE_ROLE, AccessGrant, require_access
 from astro_teleop.common.keys import Keys
 from astro_teleop.common.messages import SequenceCounter
 from astro_teleop.common.runtime import Inbox, LivelinessWatch, Publisher
+from astro_teleop.common.startup import StartupError
+from astro_teleop.common.tls import ZenohTls, check_certificate
 
 I = TypeVar("I", bound=Inbox)  # noqa: E741
 
@@ -52,6 +59,8 @@ class ServiceNode:
         diagnostics_rate_hz: rate of :meth:`diagnostics_due` [Hz].
         on_liveliness: called with every liveliness sample as well (the preview's status).
         alive: the watch to fill (the one the service's leases were given), or a new one.
+        tls: the session's mutual-TLS certificate (``config.zenoh.tls``): when enabled, the
+            router is asked what the service's role may do before anything is declared.
     """
 
     def __init__(
@@ -62,8 +71,13 @@ class ServiceNode:
         diagnostics_rate_hz: float,
         on_liveliness: Callable[[zenoh.Sample], None] | None = None,
         alive: LivelinessWatch | None = None,
+        tls: ZenohTls | None = None,
     ) -> None:
         self.session = session
+        self.grant: AccessGrant | None = None
+        if tls is not None and tls.enabled:
+            role = SERVICE_ROLE[service]
+            self.grant = require_access(session, keys, role, check_certificate(tls))
         self.keys = keys
         self.service = service
         self.alive = alive if alive is not None else LivelinessWatch()
@@ -72,6 +86,7 @@ class ServiceNode:
         self._next_diag_s = time.perf_counter()
         self._inboxes: dict[str, Inbox[Any]] = {}
         self._declared: list[Any] = []  # subscribers and publishers, in declaration order
+        self._publishers: list[Publisher] = []
         self._token: Any = None
         self.diagnostics = self.publisher(keys.diagnostics(service), express=False)
         self._declared.append(
@@ -89,9 +104,19 @@ class ServiceNode:
         self._inboxes[key.removeprefix(f"{self.keys.root}/")] = inbox
         return inbox
 
-    def publisher(self, key: str, express: bool = True) -> Publisher:
-        pub = Publisher(self.session, key, express=express)
+    def publisher(self, key: str, express: bool = True, optional: bool = False) -> Publisher:
+        """A publisher on ``key``. With TLS, a key the role may not put raises
+        :class:`StartupError`, unless ``optional``: its puts are then counted, not sent."""
+        allowed = self.grant is None or self.grant.may_put(self.keys, key)
+        if not allowed and not optional:
+            assert self.grant is not None
+            raise StartupError(
+                f"role {self.grant.role!r} may not put {key} (the router's access control; "
+                f"its puts: {', '.join(self.grant.puts)})"
+            )
+        pub = Publisher(self.session, key, express=express, allowed=allowed)
         self._declared.append(pub)
+        self._publishers.append(pub)
         return pub
 
     def announce(self) -> None:
@@ -116,6 +141,10 @@ class ServiceNode:
         out: dict[str, int] = {}
         for inbox in self._inboxes.values():
             out |= inbox.counters()
+        for pub in self._publishers:
+            if pub.refused:
+                name = pub.key.removeprefix(f"{self.keys.root}/").replace("/", "_")
+                out[f"acl_refused_put_{name}"] = pub.refused
         return out
 
     def close(self) -> None:

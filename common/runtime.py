@@ -444,9 +444,16 @@ class LatencyStats:
 
 
 class Publisher:
-    """A Zenoh publisher that encodes message dataclasses."""
+    """A Zenoh publisher that encodes message dataclasses.
 
-    def __init__(self, session: zenoh.Session, key: str, express: bool = True) -> None:
+    ``allowed=False``: the router's access control refuses this key to this process's role
+    (:class:`~astro_teleop.common.access.AccessGrant`); Zenoh would drop each put silently at
+    the router, so puts are not sent but counted in :attr:`refused`.
+    """
+
+    def __init__(
+        self, session: zenoh.Session, key: str, express: bool = True, allowed: bool = True
+    ) -> None:
         self._pub = session.declare_publisher(
             key,
             congestion_control=zenoh.CongestionControl.DROP,
@@ -454,8 +461,13 @@ class Publisher:
             express=express,
         )
         self.key = key
+        self.allowed = allowed
+        self.refused = 0
 
     def put(self, msg: Any) -> None:
+        if not self.allowed:
+            self.refused += 1
+            return
         self._pub.put(encode(msg))
 
     def undeclare(self) -> None:

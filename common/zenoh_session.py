@@ -4,8 +4,10 @@ Defaults are safe for a single machine and for containers: multicast scouting is
 link is an explicit endpoint. Memory is bounded against outside clients: Zenoh drops any message
 larger than ``max_message_bytes`` while reassembling it (before it reaches Python), and shared
 memory is off, so no local sender can map its pool into this process. ``config_file`` passes a
-full Zenoh JSON5 config through (the place for TLS/mTLS certificates, user/password and access
-control); the typed fields are then applied on top of it, so a flag always wins over the file.
+full Zenoh JSON5 config through; the typed fields are then applied on top of it, so a flag
+always wins over the file. ``tls`` turns on mutual TLS (:mod:`astro_teleop.common.tls`): every
+endpoint is then ``tls/`` and a service is a ``client`` of its router, so all traffic passes the
+router's access control (peers would link to each other directly, around it).
 """
 
 from __future__ import annotations
@@ -21,10 +23,12 @@ import zenoh
 from astro_teleop.common.config import ConfigError
 from astro_teleop.common.messages import MAX_MESSAGE_BYTES
 from astro_teleop.common.startup import StartupError
+from astro_teleop.common.tls import ZenohTls, check_certificate
 
 ZenohMode = Literal["peer", "client", "router"]
 
 DEFAULT_ROUTER_ENDPOINT = "tcp/127.0.0.1:7447"
+DEFAULT_SECURE_ROUTER_ENDPOINT = "tls/127.0.0.1:7447"
 ZENOH_HEADER_ALLOWANCE_BYTES = 64 * 1024
 """Room for Zenoh's own framing (key expression, extensions) above a payload [bytes]."""
 DEFAULT_MAX_MESSAGE_BYTES = MAX_MESSAGE_BYTES + ZENOH_HEADER_ALLOWANCE_BYTES
@@ -84,6 +88,8 @@ class ZenohConfig:
             message per batch gets in: ``benchmarks/bench_flood.py``'s 10 000 msg/s of garbage
             reached the preview's Python ~5x less often. A table given here replaces the
             defaults; empty: no limit.
+        tls: this process's certificate for mutual TLS (``[zenoh.tls]``; ``--certs DIR``).
+            Set: the mode must be ``client`` or ``router`` and every endpoint ``tls/``.
     """
 
     mode: ZenohMode = "peer"
@@ -98,8 +104,11 @@ class ZenohConfig:
     ingress_max_rate_hz: dict[str, float] = field(
         default_factory=lambda: dict(DEFAULT_INGRESS_MAX_RATE_HZ)
     )
+    tls: ZenohTls = field(default_factory=ZenohTls)
 
     def __post_init__(self) -> None:
+        if self.tls.enabled:
+            self._check_secure_links()
         if self.max_message_bytes < ZENOH_BATCH_BYTES:
             raise ConfigError(
                 "max_message_bytes",
@@ -115,6 +124,23 @@ class ZenohConfig:
             except zenoh.ZError as exc:
                 reason = str(exc).split(" at /")[0]
                 raise ConfigError(name, f"not a Zenoh key expression: {reason}") from None
+
+    def _check_secure_links(self) -> None:
+        if self.mode == "peer":
+            raise ConfigError(
+                "mode",
+                "with TLS a service must be a 'client' of its router (or the 'router'): peers "
+                "open direct links to each other, around the router's access control",
+            )
+        for name in ("connect", "listen"):
+            for endpoint in getattr(self, name):
+                if not endpoint.startswith("tls/"):
+                    raise ConfigError(
+                        name,
+                        f"{endpoint!r} is not a tls/ endpoint: with TLS every link is "
+                        f"mutual TLS, plain tcp/ is refused (e.g. "
+                        f"{'tls/' + endpoint.split('/', 1)[-1]!r})",
+                    )
 
 
 def build_zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
@@ -137,6 +163,9 @@ def build_zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
     conf.insert_json5("connect/retry", json.dumps(retry))
     conf.insert_json5("transport/link/rx/max_message_size", json.dumps(cfg.max_message_bytes))
     conf.insert_json5("transport/shared_memory/enabled", json.dumps(cfg.shared_memory))
+    if cfg.tls.enabled:
+        tls = cfg.tls.zenoh_json(listen=bool(cfg.listen))
+        conf.insert_json5("transport/link/tls", json.dumps(tls))
     if cfg.ingress_max_rate_hz:
         rules = [{"key_expr": k, "freq": r} for k, r in cfg.ingress_max_rate_hz.items()]
         own = {"id": INGRESS_RULE_ID, "flows": ["ingress"], "messages": ["put"], "rules": rules}
@@ -145,18 +174,34 @@ def build_zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
     return conf
 
 
-def open_session(cfg: ZenohConfig) -> zenoh.Session:
+def open_session(
+    cfg: ZenohConfig, access_control: dict[str, object] | None = None
+) -> zenoh.Session:
     """Open a Zenoh session; use it as ``with open_session(cfg) as session:``.
+
+    ``access_control``: a router's Zenoh ``access_control`` table
+    (:func:`astro_teleop.common.access.router_acl`).
 
     Raises :class:`StartupError` (one line) when it cannot: a listen endpoint another process
     holds (a second stack on the same port must fail, never join the first one), or a client
     that no router accepts.
     """
+    who = check_certificate(cfg.tls) if cfg.tls.enabled else ""
     conf = build_zenoh_config(cfg)
+    if access_control is not None:
+        conf.insert_json5("access_control", json.dumps(access_control))
     try:
         return zenoh.open(conf)
     except zenoh.ZError as exc:
         text = str(exc)
+        if who and "Unable to connect" in text:
+            raise StartupError(
+                f"the router at {', '.join(cfg.connect)} did not accept a mutual-TLS session "
+                f"with certificate {cfg.tls.cert_file} (common name {who!r}, checked here: "
+                f"issued by {cfg.tls.ca_file}, in date, key matches): the router is down, "
+                "trusts another CA, or its certificate is not issued by this CA or not for "
+                "that address"
+            ) from None
         if "Address already in use" in text:
             raise StartupError(
                 f"Zenoh listen endpoint {', '.join(cfg.listen)} is already in use: another "
@@ -195,6 +240,19 @@ def add_zenoh_arguments(parser: argparse.ArgumentParser) -> None:
         help="Zenoh JSON5 config file (TLS, access control, ...) used as the base",
     )
     g.add_argument(
+        "--certs",
+        metavar="DIR",
+        type=Path,
+        help="mutual TLS with the certificates in DIR (astro-teleop certs --zenoh): ca.pem and "
+        "zenoh/<role>.pem; the session is then a client of its router over tls/ (default "
+        f"{DEFAULT_SECURE_ROUTER_ENDPOINT})",
+    )
+    g.add_argument(
+        "--cert-role",
+        metavar="ROLE",
+        help="which certificate of --certs to present (default: this command's role)",
+    )
+    g.add_argument(
         "--multicast-scouting",
         action="store_true",
         default=None,
@@ -215,4 +273,39 @@ def zenoh_overrides(args: argparse.Namespace) -> dict[str, object]:
         out["config_file"] = str(args.zenoh_config)
     if getattr(args, "multicast_scouting", None):
         out["multicast_scouting"] = True
+    certs = getattr(args, "certs", None)
+    if certs:
+        out |= _secure_overrides(args, Path(certs), out)
+    return out
+
+
+def _secure_overrides(
+    args: argparse.Namespace, certs: Path, given: dict[str, object]
+) -> dict[str, object]:
+    """``--certs DIR``: this command's certificate, client mode, tls/ endpoints by default."""
+    from astro_teleop.common.access import COMMAND_ROLE, SERVICE_ROLE
+    from astro_teleop.common.pki import ROLES, role_files
+
+    command = getattr(args, "command", "")
+    role = getattr(args, "cert_role", None) or COMMAND_ROLE.get(command, "")
+    if not role and command == "health":  # the checked container's own certificate
+        role = SERVICE_ROLE.get(getattr(args, "service", ""), "router")
+    if role not in (*ROLES, "router"):
+        raise ConfigError(
+            "--cert-role", f"{role!r} is not a role; choose one of {', '.join([*ROLES, 'router'])}"
+        )
+    files = role_files(certs, role)
+    out: dict[str, object] = {
+        "tls": {"ca_file": str(files.ca), "cert_file": str(files.cert), "key_file": str(files.key)}
+    }
+    if role == "router":
+        if "listen" not in given:
+            out["listen"] = [DEFAULT_SECURE_ROUTER_ENDPOINT]
+    else:
+        if "mode" not in given:
+            out["mode"] = "client"
+        if "connect" not in given:
+            out["connect"] = [DEFAULT_SECURE_ROUTER_ENDPOINT]
+        if "listen" not in given:
+            out["listen"] = []  # a client listens nowhere: no path around the router
     return out

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import logging
 import os
 import queue
@@ -26,8 +27,11 @@ from typing import Literal
 import zenoh
 
 from astro_teleop.common.config import ConfigError, load_toml
+from astro_teleop.common.pki import ROLES, role_files
 from astro_teleop.common.runtime import ServiceBase
+from astro_teleop.common.tls import ZenohTls
 from astro_teleop.common.zenoh_session import DEFAULT_ROUTER_ENDPOINT, ZenohConfig
+from astro_teleop.services.router import RouterConfig, RouterSecurity
 
 log = logging.getLogger("astro_teleop.up")
 
@@ -50,6 +54,27 @@ class ServiceConfigs:
 
 
 @dataclass
+class UpSecurity:
+    """The ``[security]`` table: the stack over mutual TLS with access control.
+
+    Attributes:
+        enabled: make or reuse the certificates in ``certs_dir`` (router and one per role),
+            run the embedded router on ``tls/`` only with access control made from the key
+            table, and connect every service to it as a client over ``tls/`` (``--secure``).
+        certs_dir: the certificates folder (``astro-teleop certs``; the CA is reused).
+        days: lifetime of certificates issued here [days].
+    """
+
+    enabled: bool = False
+    certs_dir: str = ".astro-teleop/certs"
+    days: int = 365
+
+    def __post_init__(self) -> None:
+        if self.days < 1:
+            raise ConfigError("days", f"must be >= 1, got {self.days}")
+
+
+@dataclass
 class UpConfig(ServiceBase):
     """``astro-teleop up``.
 
@@ -65,6 +90,7 @@ class UpConfig(ServiceBase):
         duration_s: stop by itself after this long (0: run until Ctrl-C) [s].
         stop_timeout_s: grace period before children are killed on stop [s].
         startup_timeout_s: warn when a service is not up after this long [s].
+        security: mutual TLS and access control (``[security]``, ``--secure``).
     """
 
     zenoh: ZenohConfig = field(default_factory=_up_router)
@@ -77,12 +103,27 @@ class UpConfig(ServiceBase):
     duration_s: float = 0.0
     stop_timeout_s: float = 1.5
     startup_timeout_s: float = 60.0
+    security: UpSecurity = field(default_factory=UpSecurity)
 
     def __post_init__(self) -> None:
         if not self.zenoh.listen:
             raise ConfigError("zenoh.listen", "the embedded router needs a listen endpoint")
         if self.source == "replay" and not self.replay_file:
             raise ConfigError("replay_file", "required with source = 'replay'")
+        if self.security.enabled and not self.zenoh.tls.enabled:
+            # The router serves its certificate on tls/ endpoints only: plain tcp/ is refused.
+            files = role_files(Path(self.security.certs_dir), "router")
+            tls = ZenohTls(str(files.ca), str(files.cert), str(files.key))
+            listen = ["tls/" + e.split("/", 1)[-1] for e in self.zenoh.listen]
+            self.zenoh = dataclasses.replace(self.zenoh, listen=listen, tls=tls)
+
+    def router(self) -> RouterConfig:
+        """The embedded router's config (virtual trackers: the preview may put trackers)."""
+        security = RouterSecurity(
+            certs_dir=self.security.certs_dir if self.security.enabled else "",
+            virtual_trackers=self.source == "virtual",
+        )
+        return RouterConfig(network=self.network, zenoh=self.zenoh, security=security)
 
     @property
     def endpoint(self) -> str:
@@ -115,6 +156,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--duration-s", type=float, help="stop by itself after this long (0: run until Ctrl-C) [s]"
     )
     parser.add_argument(
+        "--secure",
+        action="store_true",
+        default=None,
+        help="mutual TLS + access control: make or reuse the certificates in --certs-dir, "
+        "the router on tls/ only, every service a client over tls/",
+    )
+    parser.add_argument(
+        "--certs-dir", help="certificates folder for --secure (default .astro-teleop/certs)"
+    )
+    parser.add_argument(
         "--stop-timeout-s",
         type=float,
         help="grace period before children are killed on stop [s] (1.5)",
@@ -141,6 +192,13 @@ def load_config(args: argparse.Namespace) -> UpConfig:
         value = getattr(args, key, None)
         if value is not None:
             over[key] = value
+    security: dict[str, object] = {}
+    if args.secure:
+        security["enabled"] = True
+    if args.certs_dir:
+        security["certs_dir"] = args.certs_dir
+    if security:
+        over["security"] = security
     return load_toml(UpConfig, args.config, over)
 
 
@@ -157,15 +215,16 @@ def die_with_parent() -> None:
 def child_commands(cfg: UpConfig, log_level: str) -> dict[str, list[str]]:
     """The command line of each service (same flags as running them by hand)."""
     base = [sys.executable, "-m", "astro_teleop.services.cli"]
-    common = [
-        "--mode",
-        "peer",
-        "--connect",
-        cfg.endpoint,
+    if cfg.security.enabled:
+        # Clients of the router only, each with its role's certificate: every message passes
+        # the router's access control, and no service listens anywhere.
+        links = ["--certs", cfg.security.certs_dir, "--connect", cfg.endpoint]
+    else:
         # Local services talk on loopback only (a peer listens on every interface by default,
         # and peers that meet at the router link to each other directly).
-        "--listen",
-        "tcp/127.0.0.1:0",
+        links = ["--mode", "peer", "--connect", cfg.endpoint, "--listen", "tcp/127.0.0.1:0"]
+    common = [
+        *links,
         "--robot-id",
         cfg.network.robot_id,
         "--key-prefix",
@@ -212,9 +271,10 @@ def child_commands(cfg: UpConfig, log_level: str) -> dict[str, list[str]]:
 
 def run(args: argparse.Namespace) -> int:
     from astro_teleop.common.keys import SERVICES
+    from astro_teleop.common.pki import ensure_zenoh_certs
     from astro_teleop.common.runtime import setup_logging, shutdown_event
     from astro_teleop.common.startup import require_free_tcp_port
-    from astro_teleop.common.zenoh_session import open_session
+    from astro_teleop.services.router import open_router
 
     setup_logging(args.log_level)
     cfg = load_config(args)
@@ -224,7 +284,10 @@ def run(args: argparse.Namespace) -> int:
     cmds = child_commands(cfg, args.log_level)
     procs: dict[str, subprocess.Popen[bytes]] = {}
     came_up: queue.SimpleQueue[str] = queue.SimpleQueue()
-    with shutdown_event() as stop, open_session(cfg.zenoh) as router:
+    if cfg.security.enabled:
+        # Every role, the recorder's too: a `record --certs` may join this stack.
+        ensure_zenoh_certs(Path(cfg.security.certs_dir), ROLES, days=cfg.security.days)
+    with shutdown_event() as stop, open_router(cfg.router()) as router:
         keys = cfg.network.keys()
 
         def on_alive(sample: zenoh.Sample) -> None:
@@ -285,7 +348,9 @@ def _supervise(
             if not waiting:
                 print(
                     f"astro-teleop up: preview at http://{cfg.preview_host}:{cfg.preview_port}"
-                    f"  (Zenoh router {', '.join(cfg.zenoh.listen)}; Ctrl-C stops the stack)",
+                    f"  (Zenoh router {', '.join(cfg.zenoh.listen)}"
+                    f"{', mutual TLS + access control' if cfg.security.enabled else ''}"
+                    "; Ctrl-C stops the stack)",
                     flush=True,
                 )
     return 0

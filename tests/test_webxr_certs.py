@@ -61,10 +61,11 @@ def test_server_certificate_names_every_address_and_chains_to_the_ca(cert_dir: P
         PolicyBuilder().store(store).build_server_verifier(other).verify(leaf, [])
 
 
-def test_private_keys_are_owner_only(cert_dir: Path) -> None:
-    for name in ("ca-key.pem", "server-key.pem"):
+def test_every_file_is_owner_only(cert_dir: Path) -> None:
+    for name in ("ca.pem", "ca.crt", "ca-key.pem", "server.pem", "server-key.pem"):
         mode = stat.S_IMODE((cert_dir / name).stat().st_mode)
         assert mode == 0o600, f"{name} has mode {oct(mode)}"
+    assert stat.S_IMODE(cert_dir.stat().st_mode) == 0o700
 
 
 def test_rerun_reuses_the_ca_so_headsets_keep_trusting(cert_dir: Path, tmp_path: Path) -> None:

@@ -204,7 +204,12 @@ class IkServer:
     def run(self, session: zenoh.Session, stop: threading.Event) -> None:
         k = self.keys
         with ServiceNode(
-            session, k, "ik", self.config.diagnostics_rate_hz, alive=self.alive
+            session,
+            k,
+            "ik",
+            self.config.diagnostics_rate_hz,
+            alive=self.alive,
+            tls=self.config.zenoh.tls,
         ) as node:
             node.subscribe(k.trackers, self.trackers)
             node.subscribe(k.joint_state, self.joint_state)

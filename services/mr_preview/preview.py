@@ -93,6 +93,7 @@ class MrPreview:
         )
         self.virtual = VirtualTrackers(grasp_types=list(self.robot.grasp_types))
         self.virtual_frames = 0
+        self._tracker_pub: Publisher | None = None
         self.server: viser.ViserServer | None = None
         self.view: ViserView | None = None
         self.ready = threading.Event()
@@ -131,13 +132,17 @@ class MrPreview:
                 SERVICE,
                 self.cfg.diagnostics_rate_hz,
                 on_liveliness=self.status.on_liveliness,
+                tls=self.cfg.zenoh.tls,
             ) as node,
         ):
             node.subscribe(keys.joint_state, self.joint_state)
             node.subscribe(keys.ik_preview, self.ik_preview)
             node.subscribe(keys.trackers, self.trackers)
             node.subscribe(keys.all_diagnostics, self.diagnostics)
-            tracker_pub = node.publisher(keys.trackers)
+            # Virtual trackers are switched on in the page; with TLS the router may refuse
+            # them to this role (then they are counted, not sent).
+            tracker_pub = node.publisher(keys.trackers, optional=True)
+            self._tracker_pub = tracker_pub
             node.announce()
             # Browsers open speculative connections that close before the handshake; the
             # websockets library logs each as an error with a traceback.
@@ -212,6 +217,8 @@ class MrPreview:
         counters = self.drops.counters()
         counters |= self.joint_state.counters() | self.ik_preview.counters()
         counters["virtual_frames"] = self.virtual_frames
+        if self._tracker_pub is not None and self._tracker_pub.refused:
+            counters["acl_refused_put_trackers"] = self._tracker_pub.refused
         clients = len(self.server.get_clients()) if self.server is not None else 0
         return Diagnostics(
             header=self._seq.next(),

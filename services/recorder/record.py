@@ -138,6 +138,7 @@ class Recorder:
                 SERVICE,
                 self.config.diagnostics_rate_hz,
                 on_liveliness=self._on_liveliness,
+                tls=self.config.zenoh.tls,
             ) as node:
                 node.subscribe(f"{self.keys.root}/**", RawTap(self.writer))
                 node.announce()

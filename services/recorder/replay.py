@@ -264,7 +264,9 @@ def run(args: argparse.Namespace) -> int:
     with (
         shutdown_event() as stop,
         open_session(config.zenoh) as session,
-        ServiceNode(session, keys, SERVICE, config.diagnostics_rate_hz) as node,
+        ServiceNode(
+            session, keys, SERVICE, config.diagnostics_rate_hz, tls=config.zenoh.tls
+        ) as node,
     ):
         guard = None
         if sends_commands and not args.allow_hardware:

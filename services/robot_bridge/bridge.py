@@ -183,7 +183,12 @@ class RobotBridge:
     def _serve(self, session: zenoh.Session, stop: threading.Event) -> None:
         keys = self.keys
         with ServiceNode(
-            session, keys, SERVICE, self.config.diagnostics_rate_hz, alive=self.alive
+            session,
+            keys,
+            SERVICE,
+            self.config.diagnostics_rate_hz,
+            alive=self.alive,
+            tls=self.config.zenoh.tls,
         ) as node:
             self._node = node
             node.subscribe(keys.joint_command, self.commands)

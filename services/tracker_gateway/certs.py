@@ -1,18 +1,27 @@
-"""A local certificate authority and a server certificate for the operator station's page.
+"""A local certificate authority and the certificates it issues: the operator station's
+HTTPS server certificate for the WebXR page, and the Zenoh network's mutual-TLS certificates.
 
 WebXR only runs in a secure context, so a standalone headset must load the page over HTTPS
 with a certificate it trusts. ``astro-teleop certs`` makes, in ``--out``:
 
 - ``ca.pem`` / ``ca.crt`` (the same CA certificate, PEM; ``.crt`` is the name Android/Quest
   and Pico settings look for): install it **once** on each headset (docs/webxr.md);
-- ``ca-key.pem``: the CA's private key (mode 0600; keep it on the station, never copy it);
+- ``ca-key.pem``: the CA's private key (keep it on the station, never copy it);
 - ``server.pem``: the server certificate for the given IP addresses and host names followed
-  by the CA certificate (the chain the gateway sends); ``server-key.pem``: its key (0600).
+  by the CA certificate (the chain the gateway sends); ``server-key.pem``: its key.
 
-An existing CA in ``--out`` is reused, so when the station's address changes only the server
-certificate is re-issued and the headsets keep trusting it. Keys are ECDSA P-256, signatures
-SHA-256; the server certificate lives 825 days (Apple's limit for user-trusted CAs) and has
-the ``serverAuth`` extended key usage and every address in its subject alternative names.
+With ``--zenoh`` it issues (or reuses) the router certificate and one client certificate per
+role in ``zenoh/`` instead (``--ip`` / ``--dns`` / ``--webxr`` add the server certificate);
+``--list`` shows every certificate, ``--revoke CN`` revokes one (docs/security.md). The CA and
+the Zenoh certificates are :mod:`astro_teleop.common.pki`'s; this module adds the WebXR server
+certificate and the command line.
+
+Every file is mode 0600, every folder 0700. An existing CA in ``--out`` is always reused, so
+when the station's address changes only the server certificate is re-issued and the headsets
+keep trusting it; ``--new-ca`` moves the old CA and everything it signed into
+``retired-<timestamp>/``. Keys are ECDSA P-256, signatures SHA-256; the server certificate
+lives 825 days by default (Apple's limit for user-trusted CAs) and has the ``serverAuth``
+extended key usage and every address in its subject alternative names.
 """
 
 from __future__ import annotations
@@ -21,20 +30,40 @@ import argparse
 import contextlib
 import datetime as dt
 import ipaddress
-import os
 import socket
 import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 from cryptography import x509
-from cryptography.hazmat.primitives import hashes, serialization
+from cryptography.hazmat.primitives import hashes
 from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
-CA_DAYS = 3650
+from astro_teleop.common import pki
+from astro_teleop.common.pki import CA_DAYS, generate_ca
+
+__all__ = [
+    "CA_DAYS",
+    "DEFAULT_OUT",
+    "SERVER_DAYS",
+    "CertPaths",
+    "add_arguments",
+    "generate_ca",
+    "issue_server_cert",
+    "run",
+    "station_addresses",
+    "write_certs",
+    "write_server_cert",
+]
+
 SERVER_DAYS = 825
+"""Default validity of the WebXR server certificate: Apple's limit for user-trusted CAs [days]."""
+CA_WARN_DAYS = 90
+"""The command warns when the CA expires sooner than this [days]."""
 DEFAULT_OUT = Path(".astro-teleop") / "certs"
+SERVER_CERT = "server.pem"
+SERVER_KEY = "server-key.pem"
 
 IpAddress = ipaddress.IPv4Address | ipaddress.IPv6Address
 
@@ -49,51 +78,7 @@ class CertPaths:
     server_cert: Path
     server_key: Path
     reused_ca: bool
-
-
-def _now() -> dt.datetime:
-    return dt.datetime.now(dt.UTC)
-
-
-def generate_ca(
-    common_name: str = "astro-teleop operator station CA", days: int = CA_DAYS
-) -> tuple[x509.Certificate, ec.EllipticCurvePrivateKey]:
-    """A self-signed CA certificate (path length 0: it can only sign server certificates)."""
-    key = ec.generate_private_key(ec.SECP256R1())
-    name = x509.Name(
-        [
-            x509.NameAttribute(NameOID.COMMON_NAME, common_name),
-            x509.NameAttribute(NameOID.ORGANIZATION_NAME, "astro-teleop"),
-        ]
-    )
-    start = _now() - dt.timedelta(minutes=5)
-    cert = (
-        x509.CertificateBuilder()
-        .subject_name(name)
-        .issuer_name(name)
-        .public_key(key.public_key())
-        .serial_number(x509.random_serial_number())
-        .not_valid_before(start)
-        .not_valid_after(start + dt.timedelta(days=days))
-        .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
-        .add_extension(
-            x509.KeyUsage(
-                digital_signature=True,
-                content_commitment=False,
-                key_encipherment=False,
-                data_encipherment=False,
-                key_agreement=False,
-                key_cert_sign=True,
-                crl_sign=True,
-                encipher_only=False,
-                decipher_only=False,
-            ),
-            critical=True,
-        )
-        .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
-        .sign(key, hashes.SHA256())
-    )
-    return cert, key
+    retired: Path | None = None  # where --new-ca moved the previous CA, if anywhere
 
 
 def issue_server_cert(
@@ -110,7 +95,7 @@ def issue_server_cert(
     cn = dns_names[0] if dns_names else str(ips[0])
     san: list[x509.GeneralName] = [x509.DNSName(n) for n in dns_names]
     san += [x509.IPAddress(ip) for ip in ips]
-    start = _now() - dt.timedelta(minutes=5)
+    start = pki.now_utc() - dt.timedelta(minutes=5)
     ca_ski = ca_cert.extensions.get_extension_for_class(x509.SubjectKeyIdentifier).value
     cert = (
         x509.CertificateBuilder()
@@ -122,20 +107,7 @@ def issue_server_cert(
         .not_valid_after(start + dt.timedelta(days=days))
         .add_extension(x509.SubjectAlternativeName(san), critical=False)
         .add_extension(x509.BasicConstraints(ca=False, path_length=None), critical=True)
-        .add_extension(
-            x509.KeyUsage(
-                digital_signature=True,
-                content_commitment=False,
-                key_encipherment=False,
-                data_encipherment=False,
-                key_agreement=False,
-                key_cert_sign=False,
-                crl_sign=False,
-                encipher_only=False,
-                decipher_only=False,
-            ),
-            critical=True,
-        )
+        .add_extension(pki.key_usage(cert_sign=False), critical=True)
         .add_extension(x509.ExtendedKeyUsage([ExtendedKeyUsageOID.SERVER_AUTH]), critical=False)
         .add_extension(x509.SubjectKeyIdentifier.from_public_key(key.public_key()), critical=False)
         .add_extension(
@@ -146,57 +118,47 @@ def issue_server_cert(
     return cert, key
 
 
-def _pem_cert(cert: x509.Certificate) -> bytes:
-    return cert.public_bytes(serialization.Encoding.PEM)
-
-
-def _pem_key(key: ec.EllipticCurvePrivateKey) -> bytes:
-    return key.private_bytes(
-        serialization.Encoding.PEM,
-        serialization.PrivateFormat.PKCS8,
-        serialization.NoEncryption(),
-    )
-
-
-def _write(path: Path, data: bytes, private: bool = False) -> None:
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600 if private else 0o644)
-    with os.fdopen(fd, "wb") as f:
-        f.write(data)
-    if private:
-        os.chmod(path, 0o600)
+def write_server_cert(
+    out_dir: Path,
+    ca: pki.CertificateAuthority,
+    ips: list[IpAddress],
+    dns_names: list[str],
+    days: int = SERVER_DAYS,
+) -> tuple[Path, Path]:
+    """Issue the WebXR server certificate with ``ca`` into ``out_dir``; (chain file, key file)."""
+    cert, key = issue_server_cert(ca.cert, ca.key, ips, dns_names, days=days)
+    cert_file, key_file = out_dir / SERVER_CERT, out_dir / SERVER_KEY
+    pki.write_file(key_file, pki.pem_key(key))
+    pki.write_file(cert_file, pki.pem_cert(cert) + pki.pem_cert(ca.cert))
+    return cert_file, key_file
 
 
 def write_certs(
-    out_dir: Path, ips: list[IpAddress], dns_names: list[str], new_ca: bool = False
+    out_dir: Path,
+    ips: list[IpAddress],
+    dns_names: list[str],
+    new_ca: bool = False,
+    *,
+    ca_days: int = CA_DAYS,
+    server_days: int = SERVER_DAYS,
 ) -> CertPaths:
-    """Make (or reuse) the CA in ``out_dir`` and issue a server certificate for the names."""
-    out_dir.mkdir(parents=True, exist_ok=True)
-    paths = CertPaths(
-        ca_cert=out_dir / "ca.pem",
-        ca_cert_crt=out_dir / "ca.crt",
-        ca_key=out_dir / "ca-key.pem",
-        server_cert=out_dir / "server.pem",
-        server_key=out_dir / "server-key.pem",
-        reused_ca=False,
+    """Make (or reuse) the CA in ``out_dir`` and issue a server certificate for the names.
+
+    ``new_ca``: retire an existing CA (:func:`astro_teleop.common.pki.ensure_ca`) and make a
+    new one, valid ``ca_days``; an existing CA is otherwise always reused.
+    """
+    outcome = pki.ensure_ca(out_dir, days=ca_days, new=new_ca)
+    cert_file, key_file = write_server_cert(out_dir, outcome.ca, ips, dns_names, server_days)
+    files = outcome.ca.files
+    return CertPaths(
+        ca_cert=files.cert,
+        ca_cert_crt=files.cert_crt,
+        ca_key=files.key,
+        server_cert=cert_file,
+        server_key=key_file,
+        reused_ca=not outcome.created,
+        retired=outcome.retired,
     )
-    if not new_ca and paths.ca_cert.is_file() and paths.ca_key.is_file():
-        ca_cert = x509.load_pem_x509_certificate(paths.ca_cert.read_bytes())
-        loaded = serialization.load_pem_private_key(paths.ca_key.read_bytes(), password=None)
-        if not isinstance(loaded, ec.EllipticCurvePrivateKey):
-            raise ValueError(f"{paths.ca_key} is not an EC key; pass --new-ca to replace it")
-        ca_key = loaded
-        paths.reused_ca = True
-    else:
-        ca_cert, ca_key = generate_ca()
-        _write(paths.ca_key, _pem_key(ca_key), private=True)
-        _write(paths.ca_cert, _pem_cert(ca_cert))
-        _write(paths.ca_cert_crt, _pem_cert(ca_cert))
-    if not paths.ca_cert_crt.is_file():
-        _write(paths.ca_cert_crt, _pem_cert(ca_cert))
-    cert, key = issue_server_cert(ca_cert, ca_key, ips, dns_names)
-    _write(paths.server_key, _pem_key(key), private=True)
-    _write(paths.server_cert, _pem_cert(cert) + _pem_cert(ca_cert))
-    return paths
 
 
 def station_addresses() -> list[IpAddress]:
@@ -219,7 +181,7 @@ def station_addresses() -> list[IpAddress]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """``astro-teleop certs``: make the CA and the station's server certificate."""
+    """``astro-teleop certs``: the CA, the station's server certificate, the Zenoh certificates."""
     parser.add_argument(
         "--out", type=Path, default=DEFAULT_OUT, help=f"output folder (default {DEFAULT_OUT})"
     )
@@ -233,36 +195,276 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--new-ca",
         action="store_true",
-        help="make a new CA even if one exists in --out (headsets must trust it again)",
+        help="retire the CA in --out (moved to retired-<timestamp>/ with everything it signed) "
+        "and make a new one: every headset and machine must trust it again",
     )
+    parser.add_argument(
+        "--ca-days",
+        metavar="N",
+        help=f"validity of a new CA [days] (default {CA_DAYS}; an existing CA keeps its own)",
+    )
+    parser.add_argument(
+        "--server-days",
+        metavar="N",
+        help=f"validity of the WebXR server certificate [days] (default {SERVER_DAYS}, "
+        "Apple's limit)",
+    )
+    zenoh = parser.add_argument_group("Zenoh mutual TLS (docs/security.md)")
+    zenoh.add_argument(
+        "--zenoh",
+        action="store_true",
+        help="issue or reuse the router certificate and one certificate per role in --out/zenoh/ "
+        "(alone it leaves the WebXR server certificate alone; --ip, --dns or --webxr add it)",
+    )
+    zenoh.add_argument(
+        "--webxr",
+        action="store_true",
+        help="with --zenoh: also issue the WebXR server certificate",
+    )
+    zenoh.add_argument(
+        "--role",
+        action="append",
+        default=[],
+        metavar="ROLE",
+        help=f"with --zenoh: only this role (repeatable; default all: {', '.join(pki.ROLES)}); "
+        "the router certificate is always made",
+    )
+    zenoh.add_argument(
+        "--router-host",
+        action="append",
+        default=[],
+        metavar="H",
+        help="with --zenoh: a DNS name or IP address clients reach the router at (repeatable; "
+        "localhost, 127.0.0.1 and ::1 are always in it)",
+    )
+    zenoh.add_argument(
+        "--days",
+        metavar="N",
+        help=f"with --zenoh: validity of newly issued Zenoh certificates [days] "
+        f"(default {pki.DEFAULT_ZENOH_DAYS})",
+    )
+    zenoh.add_argument(
+        "--list",
+        action="store_true",
+        help="list every certificate in --out (file, role, common name, expiry) and exit",
+    )
+    zenoh.add_argument(
+        "--revoke",
+        metavar="CN",
+        help="revoke the Zenoh certificate with this common name (restart the router to apply)",
+    )
+
+
+class _UsageError(Exception):
+    """Bad command-line input: printed as one line, exit 2."""
+
+
+def _days(value: str | None, flag: str, default: int) -> int:
+    if value is None:
+        return default
+    try:
+        days = int(value)
+    except ValueError:
+        raise _UsageError(f"{flag} must be a whole number of days, got {value!r}") from None
+    if days < 1:
+        raise _UsageError(f"{flag} must be >= 1 day, got {days}")
+    return days
+
+
+def _check_usage(args: argparse.Namespace) -> None:
+    issuing = {
+        "--zenoh": args.zenoh,
+        "--webxr": args.webxr,
+        "--new-ca": args.new_ca,
+        "--ip": args.ip,
+        "--dns": args.dns,
+        "--role": args.role,
+        "--router-host": args.router_host,
+        "--days": args.days is not None,
+        "--ca-days": args.ca_days is not None,
+        "--server-days": args.server_days is not None,
+    }
+    given = [flag for flag, value in issuing.items() if value]
+    if args.list and args.revoke is not None:
+        raise _UsageError("--list and --revoke do not go together")
+    action = "--list" if args.list else "--revoke" if args.revoke is not None else None
+    if action and given:
+        raise _UsageError(f"{action} does not go with {given[0]} (it issues nothing)")
+    if not args.zenoh:
+        for flag in ("--webxr", "--role", "--router-host", "--days"):
+            if issuing[flag]:
+                raise _UsageError(f"{flag} applies to Zenoh certificates: add --zenoh")
+    for role in args.role:
+        if role not in pki.ROLES:
+            raise _UsageError(f"--role {role!r}: unknown role; valid: {', '.join(pki.ROLES)}")
 
 
 def run(args: argparse.Namespace) -> int:
     try:
-        ips: list[IpAddress] = [ipaddress.ip_address(a) for a in args.ip]
-    except ValueError as exc:
+        _check_usage(args)
+        if args.list:
+            return _run_list(args.out)
+        if args.revoke is not None:
+            return _run_revoke(args.out, args.revoke)
+        return _run_issue(args)
+    except _UsageError as exc:
         print(f"certs: {exc}", file=sys.stderr)
         return 2
-    if not ips:
-        ips = station_addresses()
-    ips += [
-        ip
-        for ip in (ipaddress.ip_address("127.0.0.1"), ipaddress.ip_address("::1"))
-        if ip not in ips
-    ]
-    dns = list(dict.fromkeys([*args.dns, "localhost"]))
-    try:
-        paths = write_certs(args.out, ips, dns, new_ca=args.new_ca)
-    except (OSError, ValueError) as exc:
+    except (pki.PkiError, OSError, ValueError) as exc:
         print(f"certs: {exc}", file=sys.stderr)
         return 2
-    names = ", ".join([*dns, *(str(ip) for ip in ips)])
-    print(f"server certificate for {names}:\n  {paths.server_cert}\n  {paths.server_key}")
-    print(f"CA ({'reused' if paths.reused_ca else 'new'}): {paths.ca_cert} (= {paths.ca_cert_crt})")
-    if not paths.reused_ca:
+
+
+def _run_issue(args: argparse.Namespace) -> int:
+    days = _days(args.days, "--days", pki.DEFAULT_ZENOH_DAYS)
+    ca_days = _days(args.ca_days, "--ca-days", CA_DAYS)
+    server_days = _days(args.server_days, "--server-days", SERVER_DAYS)
+    webxr = not args.zenoh or args.webxr or bool(args.ip) or bool(args.dns)
+    ips: list[IpAddress] = []
+    dns: list[str] = []
+    if webxr:
+        try:
+            ips = [ipaddress.ip_address(a) for a in args.ip]
+        except ValueError as exc:
+            raise _UsageError(str(exc)) from None
+        if not ips:
+            ips = station_addresses()
+        ips += [
+            ip
+            for ip in (ipaddress.ip_address("127.0.0.1"), ipaddress.ip_address("::1"))
+            if ip not in ips
+        ]
+        dns = list(dict.fromkeys([*args.dns, "localhost"]))
+    if args.zenoh:
+        pki.check_hosts(args.router_host)  # bad input fails before anything is written
+    out: Path = args.out
+    outcome = pki.ensure_ca(out, days=ca_days, new=args.new_ca)
+    ca = outcome.ca
+    if outcome.retired is not None:
+        what = "previous CA" if args.new_ca else "certificates of an earlier CA"
+        print(
+            f"!!! NEW CA: the {what} and everything it signed moved to {outcome.retired}; every "
+            f"headset and machine must now trust the new CA {ca.files.cert_crt} (headsets: "
+            "install it again, docs/webxr.md) and use certificates it issued"
+        )
+    if webxr:
+        cert_file, key_file = write_server_cert(out, ca, ips, dns, server_days)
+        names = ", ".join([*dns, *(str(ip) for ip in ips)])
+        print(f"server certificate for {names}:\n  {cert_file}\n  {key_file}")
+    elif outcome.retired is not None and (outcome.retired / SERVER_CERT).exists():
+        print(
+            f"the WebXR server certificate was retired with the old CA: run astro-teleop certs "
+            f"--out {out} (with --ip/--dns) to issue a new one"
+        )
+    print(f"CA ({'new' if outcome.created else 'reused'}): {ca.files.cert} (= {ca.files.cert_crt})")
+    if outcome.created:
         print("Install the CA on each headset once: see docs/webxr.md 'Trusting the station'.")
+    elif args.ca_days is not None:
+        print(f"--ca-days ignored: the existing CA is reused (it expires {ca.not_after:%Y-%m-%d})")
+    left = (ca.not_after - pki.now_utc()) // dt.timedelta(days=1)
+    if left < CA_WARN_DAYS:
+        print(
+            f"warning: the CA expires in {left} days ({ca.not_after:%Y-%m-%d}); certificates "
+            "cannot outlive it: plan a --new-ca"
+        )
+    if webxr:
+        print(
+            "Gateway config, [source.options]:\n"
+            f'  certfile = "{out / SERVER_CERT}"\n  keyfile = "{out / SERVER_KEY}"'
+        )
+    if args.zenoh:
+        roles = args.role or list(pki.ROLES)
+        # a short validity renews earlier than the default window, not at every run
+        renew_days = min(pki.DEFAULT_RENEW_WITHIN_DAYS, days / 3)
+        results = pki.ensure_zenoh_certs_detailed(
+            out, roles, days, args.router_host, renew_days, ca=ca
+        )
+        print(f"Zenoh certificates in {out / pki.ZENOH_DIR} (CA {ca.files.cert}):")
+        rows = [
+            (
+                r.role,
+                r.cert.common_name,
+                "reused" if r.reused else f"new ({r.reason})",
+                f"expires {r.cert.not_after:%Y-%m-%d}",
+                str(r.files.cert),
+            )
+            for r in results
+        ]
+        for row in _columns(rows):
+            print(f"  {row}")
+        if any(not r.reused for r in results):
+            print(
+                "The router's access control is read at start: restart the Zenoh router to "
+                "admit the new common names."
+            )
+    return 0
+
+
+def _run_revoke(out: Path, common_name: str) -> int:
+    before = {c.common_name: c.revoked for c in pki.inventory(out)}
+    cert = pki.revoke(out, common_name)
+    if before.get(common_name):
+        print(f"{common_name} ({cert.role}) was already revoked.")
+    else:
+        print(f"revoked {common_name} (role {cert.role}, serial {cert.serial:x}).")
     print(
-        "Gateway config, [source.options]:\n"
-        f'  certfile = "{paths.server_cert}"\n  keyfile = "{paths.server_key}"'
+        "Restart the Zenoh router to apply it: its access control is read at start. Issue a "
+        f"replacement with: astro-teleop certs --out {out} --zenoh --role {cert.role}"
+        if cert.role != pki.ROUTER
+        else "Restart the Zenoh router to apply it; issue a new router certificate with: "
+        f"astro-teleop certs --out {out} --zenoh"
     )
     return 0
+
+
+def _run_list(out: Path) -> int:
+    if not out.is_dir():
+        raise _UsageError(f"{out} is not a folder (make certificates with astro-teleop certs)")
+    now = pki.now_utc()
+    listing = pki.list_certificates(out)
+    ca = next((c for c in listing if c.role == "ca"), None)
+    if ca is None:
+        print(f"no CA in {out}")
+    else:
+        state = " EXPIRED" if ca.expired(now) else ""
+        print(
+            f"CA {ca.file}: {ca.common_name!r}, expires {ca.not_after:%Y-%m-%d} "
+            f"({ca.days_left(now)} days left){state}"
+        )
+    rows = [("FILE", "ROLE", "COMMON NAME", "EXPIRES", "DAYS LEFT", "FLAGS")]
+    for c in listing:
+        file = "(replaced)" if c.file is None else str(c.file.relative_to(out))
+        role = c.role or ("webxr-server" if file == SERVER_CERT else "?")
+        flags = []
+        if c.expired(now):
+            flags.append("EXPIRED")
+        if c.revoked:
+            flags.append("REVOKED")
+        if not c.from_ca:
+            flags.append("OTHER-CA")
+        if c.file is not None and c.file.parent.name == pki.ZENOH_DIR and not c.in_inventory:
+            flags.append("NOT-IN-INVENTORY")
+        rows.append(
+            (
+                file,
+                role,
+                c.common_name,
+                f"{c.not_after:%Y-%m-%d}",
+                str(c.days_left(now)),
+                " ".join(flags),
+            )
+        )
+    if len(rows) == 1:
+        print(f"no certificates in {out}")
+    else:
+        for row in _columns(rows):
+            print(row)
+    retired = pki.retired_folders(out)
+    if retired:
+        print(f"retired CAs: {', '.join(p.name for p in retired)}")
+    return 0
+
+
+def _columns(rows: list[tuple[str, ...]]) -> list[str]:
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    return ["  ".join(v.ljust(w) for v, w in zip(r, widths, strict=True)).rstrip() for r in rows]

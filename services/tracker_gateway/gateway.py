@@ -278,7 +278,9 @@ class TrackerGateway:
         diag_seq = SequenceCounter(self.seq.source)
         with (
             open_session(cfg.zenoh) as session,
-            ServiceNode(session, self.keys, "gateway", cfg.diagnostics_hz) as node,
+            ServiceNode(
+                session, self.keys, "gateway", cfg.diagnostics_hz, tls=cfg.zenoh.tls
+            ) as node,
         ):
             pub = node.publisher(self.keys.trackers)
             robot_state = node.subscribe(self.keys.joint_state, Inbox(JointState, self.drops))
