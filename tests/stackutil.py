@@ -23,7 +23,7 @@ from astro_teleop.common.messages import (
     TrackerFrame,
 )
 from astro_teleop.common.runtime import Inbox
-from astro_teleop.common.zenoh_session import open_session
+from astro_teleop.common.zenoh_session import ZenohConfig, open_session
 
 CLI = [sys.executable, "-m", "astro_teleop.services.cli"]
 
@@ -38,6 +38,17 @@ def spawn(args: list[str], **kw: object) -> subprocess.Popen[str]:
         start_new_session=True,
         **kw,
     )  # type: ignore[call-overload]
+
+
+def read_until(proc: subprocess.Popen[str], text: str) -> str:
+    """Read the process's output line by line up to the first line holding ``text``; returns
+    it. Fails with all it read if the process ends first."""
+    seen = []
+    for line in proc.stdout:  # type: ignore[union-attr]
+        seen.append(line)
+        if text in line:
+            return line
+    raise AssertionError(f"no line with {text!r}; the process said:\n{''.join(seen)[-3000:]}")
 
 
 def interrupt_and_wait(proc: subprocess.Popen[str], timeout_s: float) -> tuple[float, str]:
@@ -95,15 +106,19 @@ class Observer:
 
 
 class observe:  # noqa: N801 (context manager used like a function)
-    """``with observe(endpoint, robot) as obs:`` a peer session subscribed to the stack."""
+    """``with observe(endpoint, robot) as obs:`` a session subscribed to the stack (a peer of
+    ``endpoint``'s router, or as ``config`` says)."""
 
-    def __init__(self, endpoint: str, robot: str = "astro") -> None:
+    def __init__(
+        self, endpoint: str, robot: str = "astro", config: ZenohConfig | None = None
+    ) -> None:
         self.endpoint = endpoint
         self.obs = Observer(Keys(robot=robot))
+        self.config = config or peer_config(endpoint)
 
     def __enter__(self) -> Observer:
         k = self.obs.keys
-        self._cm = open_session(peer_config(self.endpoint))
+        self._cm = open_session(self.config)
         s = self._cm.__enter__()
         self._subs = [
             s.declare_subscriber(k.joint_state, self.obs.joint_state.on_sample),

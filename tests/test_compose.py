@@ -19,7 +19,15 @@ from typing import Any
 
 import yaml
 from netutil import free_port
-from stackutil import CLI, all_services_alive, interrupt_and_wait, observe, robot_moves, spawn
+from stackutil import (
+    CLI,
+    all_services_alive,
+    interrupt_and_wait,
+    observe,
+    read_until,
+    robot_moves,
+    spawn,
+)
 
 from astro_teleop.common.keys import SERVICES
 from astro_teleop.services.cli import build_parser
@@ -190,4 +198,91 @@ def test_compose_commands_bring_up_a_working_stack_with_healthy_services() -> No
         results = {name: interrupt_and_wait(p, 10.0) for name, p in reversed(procs.items())}
     for name, (took_s, out) in results.items():
         assert took_s < 2.0, f"{name} took {took_s:.2f} s to stop\n{out[-2000:]}"
+        assert procs[name].returncode == 0, f"{name}\n{out[-2000:]}"
+
+
+def _secure() -> dict[str, Any]:
+    return _load("docker-compose.secure.yml")["services"]
+
+
+def test_the_secure_variant_mounts_the_certificates_read_only_and_uses_tls_only() -> None:
+    base, secure = _base(), _secure()
+    assert set(secure) == set(base)
+    for name, over in secure.items():
+        assert over["volumes"] == ["${ASTRO_TELEOP_CERTS:-./.astro-teleop/certs}:/certs:ro"]
+        assert over["user"] == "${ASTRO_TELEOP_UID:-10001}:${ASTRO_TELEOP_GID:-10001}"
+        for args in (over["command"], _health(over)):
+            assert args[args.index("--certs") + 1] == "/certs", name
+            assert not [a for a in args if a.startswith("tcp/")], name
+            assert ("--mode" not in args and "--listen" not in args[1:]) or name == "router"
+        # Everything else is the base file's: the same service, robot and options.
+        assert _without_links(_interpolate_all(over["command"])) == _without_links(
+            base[name]["command"]
+        ), name
+
+
+def _interpolate_all(args: list[str]) -> list[str]:
+    return [_interpolate(a, {}) for a in args]
+
+
+def _without_links(args: list[str]) -> list[str]:
+    """A command without its Zenoh link flags (``--mode``, ``--connect``, ``--listen``,
+    ``--certs`` and their values)."""
+    out: list[str] = []
+    skip = False
+    for a in args:
+        if skip:
+            skip = False
+        elif a in ("--mode", "--connect", "--listen", "--certs"):
+            skip = True
+        else:
+            out.append(a)
+    return out
+
+
+def test_secure_compose_commands_bring_up_a_working_stack_over_mutual_tls(
+    tmp_path: Path,
+) -> None:
+    from astro_teleop.common import pki
+    from astro_teleop.common.tls import ZenohTls
+    from astro_teleop.common.zenoh_session import ZenohConfig
+
+    certs = tmp_path / "certs"
+    assert subprocess.run([*CLI, "certs", "--out", str(certs), "--zenoh"]).returncode == 0
+    secure = _secure()
+    port, web = free_port(), free_port()
+    env = {
+        "ASTRO_TELEOP_ROUTER_PORT": str(port),
+        "ASTRO_TELEOP_PREVIEW_PORT": str(web),
+        "ASTRO_TELEOP_ROUTER_HOST": "127.0.0.1",
+        "ASTRO_TELEOP_ROUTER_BIND": "127.0.0.1",
+        "ASTRO_TELEOP_PREVIEW_BIND": "127.0.0.1",
+    }
+
+    def local(args: list[str]) -> list[str]:
+        return [*CLI, *(str(certs) if a == "/certs" else _interpolate(a, env) for a in args)]
+
+    procs = {"router": spawn(local(secure["router"]["command"]))}
+    try:
+        read_until(procs["router"], "router listening on tls/")  # clients need it up
+        for name in SERVICES:
+            procs[name] = spawn(local(secure[name]["command"]))
+        files = pki.role_files(certs, "recorder")
+        watcher = ZenohConfig(
+            mode="client",
+            connect=[f"tls/127.0.0.1:{port}"],
+            tls=ZenohTls(str(files.ca), str(files.cert), str(files.key)),
+        )
+        with observe(f"tls/127.0.0.1:{port}", config=watcher) as obs:
+            assert obs.wait(lambda: all_services_alive(obs), 60.0), obs.alive
+            assert obs.wait(lambda: robot_moves(obs), 30.0)
+        for name, service in secure.items():
+            check = subprocess.run(
+                local(["health", *_health(service)]), capture_output=True, text=True, timeout=60
+            )
+            assert check.returncode == 0, f"{name}: {check.stderr}"
+            assert check.stdout.startswith(f"{name}: healthy"), check.stdout
+    finally:
+        results = {name: interrupt_and_wait(p, 10.0) for name, p in reversed(procs.items())}
+    for name, (_took_s, out) in results.items():
         assert procs[name].returncode == 0, f"{name}\n{out[-2000:]}"

@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 import zenoh
 from netutil import free_port
-from stackutil import CLI, interrupt_and_wait, spawn
+from stackutil import CLI, interrupt_and_wait, read_until, spawn
 
 from astro_teleop.common import pki
 from astro_teleop.common.keys import Keys
@@ -198,8 +198,7 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[SecureStack]:
     robot = Robot()
     try:
         # Clients fail at once when no router answers: start them once it listens.
-        line = procs["router"].stdout.readline()  # type: ignore[union-attr]
-        assert "router listening on tls/" in line, line + procs["router"].communicate()[0]
+        read_until(procs["router"], "router listening on tls/")
         procs["bridge"] = _start(["bridge", *secure])
         procs["ik"] = _start(["ik", *secure])
         operator = pki.role_files(certs, "operator")

@@ -1,0 +1,197 @@
+"""What mutual TLS costs: plain TCP and mTLS side by side, in the same run.
+
+Two measurements, each alternating plain and mTLS rounds so that load drifts hit both alike:
+
+1. **One hop**, raw Zenoh: one-way latency of puts of a joint command's size (~730 B) at 250 Hz
+   from one client session to another through a router, over ``tcp/`` and over ``tls/`` with
+   mutual authentication and the access control of ``astro-teleop up --secure`` (the same
+   topology both ways, so the difference is TLS + ACL). The default plain stack's topology,
+   peer to peer, is printed too.
+2. **The stack**: ``astro-teleop up`` and ``astro-teleop up --secure`` (the scripted operator
+   driving), observed for ``--seconds`` each: tracker sensed -> joint command sent (for each
+   tracker frame, the first command computed from it: ``stamp_ns - origin_ns`` of its header),
+   which crosses two links (gateway -> IK through the router in secure mode, directly between
+   peers in plain mode).
+
+    python benchmarks/bench_tls.py --rounds 2 --seconds 15
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import zenoh
+
+from astro_teleop.common import pki
+from astro_teleop.common.access import router_acl
+from astro_teleop.common.keys import Keys
+from astro_teleop.common.messages import DropCounter, JointCommand
+from astro_teleop.common.runtime import Inbox
+from astro_teleop.common.tls import ZenohTls
+from astro_teleop.common.zenoh_session import ZenohConfig, open_session
+from astro_teleop.services.launcher import die_with_parent
+
+CLI = [sys.executable, "-m", "astro_teleop.services.cli"]
+HOP_KEY = "bench/tls"
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _tls(certs: Path, role: str) -> ZenohTls:
+    f = pki.role_files(certs, role)
+    return ZenohTls(str(f.ca), str(f.cert), str(f.key))
+
+
+def _pct(values: list[float]) -> str:
+    if not values:
+        return "n/a"
+    a = np.asarray(values)
+    return f"{np.percentile(a, 50):6.3f} / {np.percentile(a, 99):6.3f}"
+
+
+def one_hop_ms(a_cfg: ZenohConfig, b_cfg: ZenohConfig, n: int, size: int) -> list[float]:
+    """One-way latency of ``n`` puts of ``size`` bytes from session a to session b [ms]."""
+    got: list[float] = []
+    done = threading.Event()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        sent = int.from_bytes(sample.payload.to_bytes()[:8], "little")
+        got.append((time.time_ns() - sent) * 1e-6)
+        if len(got) >= n:
+            done.set()
+
+    with open_session(a_cfg) as a, open_session(b_cfg) as b:
+        b.declare_subscriber(HOP_KEY, on_sample)
+        pub = a.declare_publisher(HOP_KEY, express=True)
+        tick = threading.Event()
+        tick.wait(0.5)
+        pad = b"\x00" * max(0, size - 8)
+        for _ in range(n):
+            pub.put(time.time_ns().to_bytes(8, "little") + pad)
+            tick.wait(0.004)
+        done.wait(2.0)
+    return got
+
+
+def hop_round(certs: Path, n: int, size: int) -> dict[str, list[float]]:
+    """One round of the three one-hop variants, each on its own router."""
+    out: dict[str, list[float]] = {}
+    port = _free_port()
+    tcp = f"tcp/127.0.0.1:{port}"
+    with open_session(ZenohConfig(mode="router", connect=[], listen=[tcp])):
+        client = ZenohConfig(mode="client", connect=[tcp])
+        out["plain tcp, client -> router -> client"] = one_hop_ms(client, client, n, size)
+        peer = ZenohConfig(mode="peer", connect=[tcp], listen=["tcp/127.0.0.1:0"])
+        out["plain tcp, peer -> peer (the plain stack)"] = one_hop_ms(peer, peer, n, size)
+    tls = f"tls/127.0.0.1:{_free_port()}"
+    # The bench key is granted like joint_command: the ik role puts, the bridge role reads.
+    acl = router_acl(Keys(prefix="bench", robot="tls"), pki.allowed_common_names(certs))
+    acl["rules"] += [  # type: ignore[operator]
+        {
+            "id": "hop",
+            "permission": "allow",
+            "flows": ["ingress", "egress"],
+            "messages": ["put", "declare_subscriber"],
+            "key_exprs": [HOP_KEY],
+        }
+    ]
+    for policy in acl["policies"]:  # type: ignore[union-attr]
+        policy["rules"].append("hop")
+    router = ZenohConfig(mode="router", connect=[], listen=[tls], tls=_tls(certs, "router"))
+    with open_session(router, access_control=acl):
+        a = ZenohConfig(mode="client", connect=[tls], tls=_tls(certs, "ik"))
+        b = ZenohConfig(mode="client", connect=[tls], tls=_tls(certs, "bridge"))
+        out["mTLS + ACL, client -> router -> client"] = one_hop_ms(a, b, n, size)
+    return out
+
+
+def stack_round(certs: Path, secure: bool, seconds: float) -> list[float]:
+    """``up`` (or ``up --secure``) for ``seconds``: tracker sensed -> command sent [ms]."""
+    port = _free_port()
+    cmd = [*CLI, "up", "--port", str(port), "--preview-port", str(_free_port())]
+    if secure:
+        cmd += ["--secure", "--certs-dir", str(certs)]
+    proc = subprocess.Popen(
+        cmd, stdout=subprocess.PIPE, text=True, start_new_session=True, preexec_fn=die_with_parent
+    )
+    first: dict[int, float] = {}
+    try:
+        for line in proc.stdout:  # type: ignore[union-attr]
+            if "preview at" in line:
+                break
+        if secure:
+            cfg = ZenohConfig(
+                mode="client", connect=[f"tls/127.0.0.1:{port}"], tls=_tls(certs, "recorder")
+            )
+        else:
+            cfg = ZenohConfig(
+                mode="peer", connect=[f"tcp/127.0.0.1:{port}"], listen=["tcp/127.0.0.1:0"]
+            )
+
+        def on_command(rec) -> None:  # type: ignore[no-untyped-def]
+            h = rec.msg.header
+            first.setdefault(h.origin_ns, (h.stamp_ns - h.origin_ns) * 1e-6)
+
+        inbox = Inbox(JointCommand, DropCounter(), on_message=on_command)
+        with open_session(cfg) as s:
+            sub = s.declare_subscriber(Keys().joint_command, inbox.on_sample)
+            threading.Event().wait(2.0)  # settle
+            first.clear()
+            threading.Event().wait(seconds)
+            sub.undeclare()
+    finally:
+        os.killpg(proc.pid, signal.SIGINT)
+        proc.wait(15)
+    return list(first.values())
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rounds", type=int, default=2, help="plain/mTLS rounds, alternated")
+    parser.add_argument("--seconds", type=float, default=15.0, help="stack observation [s]")
+    parser.add_argument("--hops", type=int, default=2000, help="puts per one-hop round")
+    args = parser.parse_args()
+    hops: dict[str, list[float]] = {}
+    stack: dict[str, list[float]] = {"up": [], "up --secure": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        certs = Path(tmp) / "certs"
+        pki.ensure_zenoh_certs(certs, pki.ROLES)
+        for _ in range(args.rounds):
+            for name, values in hop_round(certs, args.hops, 730).items():
+                hops.setdefault(name, []).extend(values)
+        for _ in range(args.rounds):
+            stack["up"] += stack_round(certs, False, args.seconds)
+            stack["up --secure"] += stack_round(certs, True, args.seconds)
+    print(
+        f"mutual TLS vs plain TCP, {args.rounds} alternating rounds, {os.cpu_count()} cores, "
+        f"load {os.getloadavg()[0]:.1f}"
+    )
+    print(f"{'one hop, raw Zenoh, 730 B at 250 Hz':46s} {'p50 / p99 [ms]':>17s}   n")
+    for name, values in hops.items():
+        print(f"  {name:44s} {_pct(values):>17s}   {len(values)}")
+    plain, secure = (np.median(hops[k]) for k in hops if "client -> router" in k)
+    print(f"  {'mTLS - plain, client via router, p50':44s} {secure - plain:+10.3f}")
+    print(f"{'the stack: tracker sensed -> command sent':46s} {'p50 / p99 [ms]':>17s}   n")
+    for name, values in stack.items():
+        print(f"  {name:44s} {_pct(values):>17s}   {len(values)}")
+    delta = np.median(stack["up --secure"]) - np.median(stack["up"])
+    print(f"  {'up --secure - up, p50':44s} {delta:+10.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
