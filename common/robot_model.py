@@ -29,11 +29,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-import coal
 import numpy as np
 import pinocchio as pin
 
-from astro_teleop.common.collision_pairs import IgnoredPair, select_pairs
+from astro_teleop.common.collision_geometry import GeometryMode, LinkShape, convert_geometry
+from astro_teleop.common.collision_pairs import IgnoredPair, select_pairs, srdf_ignore_entries
 from astro_teleop.common.config import ConfigError, load_toml, require_positive
 
 TaskType = Literal["pose", "orientation", "position_axis", "yaw", "posture", "relative_pose"]
@@ -163,6 +163,17 @@ class CollisionConfig:
     the pairs in contact at neutral across a joint and those always in contact)."""
     cylinders_as_capsules: bool = True
     """Read URDF collision cylinders as capsules (URDF has no capsule element)."""
+    geometry: GeometryMode = "primitives"
+    """What URDF meshes become (:mod:`astro_teleop.common.collision_geometry`): ``primitives``
+    (a mesh is a config error: non-convex meshes give unsigned distances), ``convex_hull``
+    (each mesh's convex hull, cached in ``<config dir>/.hull-cache``) or ``mesh_as_hull``
+    (the meshes are already convex: checked, and used as their own hulls)."""
+    links: dict[str, LinkShape] = field(default_factory=dict)
+    """Link name -> ``capsule``, ``sphere``, ``box`` or ``fit`` (the tightest capsule): the
+    link's geometries are replaced by that shape fitted around them (before ``geometry``)."""
+    srdf: Path | None = None
+    """SRDF file (relative to the TOML) whose ``<disable_collisions>`` entries are ignored
+    pairs, with the SRDF's reason (merged into ``ignore``)."""
     barrier: BarrierConfig = field(default_factory=BarrierConfig)
     safety_floor_m: float = 0.005
     """Floor ``h_safe`` of the safety layer [m]: the signed distance no stop path of a
@@ -407,8 +418,12 @@ def builtin_robot_config(name: str = "astro") -> Path:
     return path
 
 
-def load_robot(config_path: str | Path) -> RobotModel:
+def load_robot(config_path: str | Path, choose_pairs: bool = True) -> RobotModel:
     """Load a robot from its TOML config: parse, build the models, check every name.
+
+    With ``choose_pairs=False`` no collision pair is chosen (``collision_pairs`` and
+    ``ignored_pairs`` stay empty, nothing is checked at neutral): for tools that propose
+    the ignore list (``astro-teleop robot pairs``).
 
     Raises:
         ConfigError: naming the dotted key of any bad value (unknown joint, frame, joint set,
@@ -418,12 +433,12 @@ def load_robot(config_path: str | Path) -> RobotModel:
     config_path = Path(config_path).resolve()
     config = load_toml(RobotConfig, config_path)
     try:
-        return _build(config, config_path)
+        return _build(config, config_path, choose_pairs)
     except ConfigError as exc:
         raise ConfigError(exc.key, exc.reason, str(config_path)) from None
 
 
-def _build(config: RobotConfig, config_path: Path) -> RobotModel:
+def _build(config: RobotConfig, config_path: Path, select: bool = True) -> RobotModel:
     root = config_path.parent
     urdf_path = (root / config.urdf).resolve()
     if not urdf_path.is_file():
@@ -496,13 +511,31 @@ def _build(config: RobotConfig, config_path: Path) -> RobotModel:
         _frame_id(model, hand.palm_frame, f"hands.{name}.palm_frame")
         _frame_id(model, hand.tool_frame, f"hands.{name}.tool_frame")
 
-    if config.collision.cylinders_as_capsules:
-        for obj in collision_model.geometryObjects:
-            if isinstance(obj.geometry, coal.Cylinder):
-                obj.geometry = coal.Capsule(obj.geometry.radius, 2.0 * obj.geometry.halfLength)
-    pairs, ignored_pairs = select_pairs(
-        model, collision_model, q_neutral, q_lower, q_upper, config.collision.ignore
+    cc = config.collision
+    convert_geometry(
+        model,
+        collision_model,
+        cc.geometry,
+        cc.links,
+        root / ".hull-cache",
+        cylinders_as_capsules=cc.cylinders_as_capsules,
     )
+    srdf = []
+    if cc.srdf is not None:
+        srdf = srdf_ignore_entries(model, collision_model, (root / cc.srdf).resolve())
+    pairs: list[tuple[int, int]] = []
+    ignored_pairs: list[IgnoredPair] = []
+    if select:
+        pairs, ignored_pairs = select_pairs(
+            model,
+            collision_model,
+            q_neutral,
+            q_lower,
+            q_upper,
+            cc.ignore,
+            srdf=srdf,
+            warn_below_m=cc.safety_margin_m + cc.barrier.relaxation_m,
+        )
     for a, b in pairs:
         collision_model.addCollisionPair(pin.CollisionPair(a, b))
     collision_data = pin.GeometryData(collision_model)

@@ -26,13 +26,29 @@ the geometry's offset and bounding radius (triangle inequality, whatever the rot
 joint moving both bodies rigidly cannot change their distance: 0. So a pair's distance
 changes by at most ``sum_k lever[p, k] |dq_k|`` over any motion: the safety layer uses it to
 skip pairs that cannot come within reach, before computing any gradient.
+
+**Broad phase.** Each geometry has a bounding sphere (centre in the geometry frame, radius
+[m]; exact for spheres, capsules, boxes and cylinders, a small enclosing sphere of the points
+of convex shapes and meshes). With ``c`` the world centres and ``r`` the radii, for every pair
+``lb = |c_2 - c_1| - r_1 - r_2 <= h`` (the spheres enclose the shapes, so the shapes are at
+least as far apart as their spheres; vectorised over pairs). :meth:`PairDistances.distances`
+with a threshold computes coal's exact distance only for pairs with ``lb`` below their
+threshold (through pinocchio's active-pair mask, in one C++ loop) and reports the others at
+``lb``. Since ``h >= lb``, a pair reported at its bound is at least its threshold away: callers
+choose the threshold above every distance at which they act (the barrier's activation, the
+safety layer's reach, a slack for one step's motion), so no pair that matters is skipped, and
+``h < 0`` (contact) is never a bound: a threshold is > 0.
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
+import coal
 import numpy as np
 import pinocchio as pin
 
+from astro_teleop.common.collision_geometry import enclosing_sphere, mesh_points
 from astro_teleop.common.robot_model import RobotModel
 
 _I1 = np.array([1, 2, 0])
@@ -50,6 +66,9 @@ class PairDistances:
         pair_names: ``(geometry a, geometry b)`` of each checked pair (coal's object 1, 2).
         lever: ``(n_pairs, nv)`` bound on ``|dh/dq|`` over all configurations [m/rad].
         fallback_normals: how many gradients used the closest-point direction (zero normal).
+        exact: mask of the pairs whose last :meth:`distances` is coal's exact distance (the
+            others are the broad phase's lower bound).
+        exact_count: how many pairs the last :meth:`distances` computed exactly.
     """
 
     def __init__(self, robot: RobotModel) -> None:
@@ -83,14 +102,98 @@ class PairDistances:
         for request in self.geom_data.distanceRequests:
             request.enable_signed_distance = True
         self.fallback_normals = 0
+        spheres = [_bounding_sphere(o.geometry) for o in objects]
+        self.sphere_centre = np.array([c for c, _ in spheres]).reshape(-1, 3)
+        """``(n_geometries, 3)``: bounding-sphere centres in each geometry's frame [m]."""
+        self.sphere_radius = np.array([r for _, r in spheres])
+        """``(n_geometries,)``: bounding-sphere radii [m]."""
+        self.exact = np.ones(self.n_pairs, dtype=bool)
+        self.exact_count = self.n_pairs
+        self._all_active = True
+        self._mask = np.zeros((len(objects), len(objects)), dtype=bool)
+        self._centres: np.ndarray | None = None
 
-    def distances(self, data: pin.Data) -> np.ndarray:
-        """Signed distance [m] of every checked pair; needs forward kinematics in ``data``."""
+    def distances(
+        self,
+        data: pin.Data,
+        within_m: np.ndarray | float | Callable[[], np.ndarray | float] | None = None,
+    ) -> np.ndarray:
+        """Signed distance [m] of the checked pairs; needs forward kinematics in ``data``.
+
+        Args:
+            data: kinematics at the configuration.
+            within_m: broad-phase threshold [m] (per pair, or one for all, > 0), or a function
+                returning it, called once the geometry placements are updated (so it may use
+                :meth:`local_lever`): pairs whose sphere bound is below it get coal's exact
+                distance, the others their bound (``<= h``, and ``>= within_m``). None (or a
+                function returning None): every pair exactly.
+        """
         if self.n_pairs == 0:
             return np.zeros(0)
         pin.updateGeometryPlacements(self.model, data, self.geom_model, self.geom_data)
+        self._centres = None
+        if callable(within_m):
+            within_m = within_m()
+        if within_m is None:
+            if not self._all_active:
+                self._set_active(np.ones(self.n_pairs, dtype=bool))
+            pin.computeDistances(self.geom_model, self.geom_data)
+            self.exact[:] = True
+            self.exact_count = self.n_pairs
+            return np.array([r.min_distance for r in self.results])
+        bound = self.lower_bounds()
+        need = bound < within_m
+        self._set_active(need)
         pin.computeDistances(self.geom_model, self.geom_data)
-        return np.array([r.min_distance for r in self.results])
+        idx = np.flatnonzero(need)
+        h = bound
+        if idx.size:
+            results = self.results
+            h[idx] = [results[k].min_distance for k in idx]
+        self.exact = need
+        self.exact_count = int(idx.size)
+        return h
+
+    def sphere_centres(self) -> np.ndarray:
+        """World centres ``(n_geometries, 3)`` [m] of the bounding spheres at the geometry
+        placements of the last :meth:`distances`."""
+        if self._centres is None:
+            H = np.array([M.homogeneous for M in self.geom_data.oMg])
+            self._centres = np.einsum("gij,gj->gi", H[:, :3, :3], self.sphere_centre) + H[:, :3, 3]
+        return self._centres
+
+    def lower_bounds(self) -> np.ndarray:
+        """Sphere lower bound ``|c_2 - c_1| - r_1 - r_2 <= h`` [m] of every pair, at the
+        geometry placements of the last :meth:`distances`."""
+        centres = self.sphere_centres()
+        gap = np.linalg.norm(centres[self.second] - centres[self.first], axis=1)
+        return gap - self.sphere_radius[self.first] - self.sphere_radius[self.second]
+
+    def local_lever(self, data: pin.Data) -> np.ndarray:
+        """``(n_pairs, nv)`` bound on ``|dh/dq|`` at the current configuration [m/rad].
+
+        A joint column of the world Jacobian ``(v, w)`` moves a point ``p`` at ``v + w x p``
+        (its distance from a revolute axis); a witness point lies in its shape's bounding
+        sphere ``(c, r)``, so ``|dh_p/dq_k| <= |v_k + w_k x c| + r`` for the side that joint
+        ``k`` moves alone. Capped by :attr:`lever`. Needs ``pin.computeJointJacobians`` and
+        :meth:`distances` for the same ``q``.
+        """
+        c = self.sphere_centres()
+        J = data.J
+        Jv, Jw = J[:3].T, J[3:].T  # (nv, 3)
+        vel = Jv[None, :, :] + np.cross(Jw[None, :, :], c[:, None, :])  # (n_geom, nv, 3)
+        D = np.linalg.norm(vel, axis=2) + self.sphere_radius[:, None]
+        local = self.only1 * D[self.first] + self.only2 * D[self.second]
+        return np.minimum(local, self.lever)
+
+    def _set_active(self, need: np.ndarray) -> None:
+        """Activate exactly the pairs of mask ``need`` in pinocchio's collision-pair mask."""
+        mask = self._mask
+        mask[:] = False
+        mask[self.first[need], self.second[need]] = True
+        mask[self.second[need], self.first[need]] = True
+        self.geom_data.setActiveCollisionPairs(self.geom_model, mask, True)
+        self._all_active = bool(need.all())
 
     def in_contact(self, h: np.ndarray) -> np.ndarray:
         """Mask of the pairs whose two *bodies* touch: some geometry pair of the same two
@@ -212,6 +315,24 @@ def _lever_bounds(
                 bound = _reach_from(model, k, joints[side]) + _geometry_radius(sides[side])
             lever[p, model.joints[k].idx_v] = bound
     return lever
+
+
+def _bounding_sphere(shape: object) -> tuple[np.ndarray, float]:
+    """Centre (geometry frame) [m] and radius [m] of a sphere enclosing ``shape``."""
+    zero = np.zeros(3)
+    if isinstance(shape, coal.Sphere):
+        return zero, float(shape.radius)
+    if isinstance(shape, coal.Capsule):
+        return zero, float(shape.radius + shape.halfLength)
+    if isinstance(shape, coal.Cylinder):
+        return zero, float(np.hypot(shape.radius, shape.halfLength))
+    if isinstance(shape, coal.Box):
+        return zero, float(np.linalg.norm(shape.halfSide))
+    if isinstance(shape, coal.ConvexBase | coal.BVHModelBase):
+        centre, radius = enclosing_sphere(mesh_points(shape))
+        return centre, radius * (1.0 + 1e-9) + 1e-9
+    shape.computeLocalAABB()
+    return np.asarray(shape.aabb_center, dtype=float), float(shape.aabb_radius)
 
 
 def _core_segment(shape: object, placement: pin.SE3) -> tuple[np.ndarray, np.ndarray]:

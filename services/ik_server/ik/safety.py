@@ -62,7 +62,12 @@ over again.
 **Pairs within reach.** A pair can close by at most ``sum_k lever[p, k] T_k`` (see
 ``distances``), with ``T_k`` the worst travel of joint ``k`` within its bounds during the
 step, the lead and a stop. Pairs farther than that cannot reach the floor and get no
-gradient. Rows that no ``x`` within the bounds can violate are dropped too.
+gradient. Rows that no ``x`` within the bounds can violate are dropped too. The broad phase
+(:meth:`SelfCollisionSafety.broad_phase_m`) computes exact distances only below that reach
+(or the barrier's activation) plus one step's motion; the pairs above it are reported at a
+lower bound that is itself above the threshold, so the test here, run on the bound, finds
+them out of reach exactly as it would on the exact distance. Contact (``h < 0``) is always
+an exact distance.
 """
 
 from __future__ import annotations
@@ -70,6 +75,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import pinocchio as pin
 
 from astro_teleop.common.robot_model import RobotModel
 from astro_teleop.services.ik_server.ik.distances import PairDistances
@@ -102,11 +108,21 @@ class SelfCollisionSafety:
         robot: the loaded robot (``config.collision`` floor, gain, separation speed, penalty).
         pairs: the shared pair distances.
         a_max: acceleration limits of the stop [rad/s^2] (those the IK's commands respect).
+        data: the IK's kinematics, for the gradient bounds at the current configuration.
     """
 
-    def __init__(self, robot: RobotModel, pairs: PairDistances, a_max: np.ndarray) -> None:
+    def __init__(
+        self,
+        robot: RobotModel,
+        pairs: PairDistances,
+        a_max: np.ndarray,
+        data: pin.Data | None = None,
+    ) -> None:
         cfg = robot.config.collision
         self.pairs = pairs
+        self.data = data
+        """Kinematics (with ``computeJointJacobians``) of the steps; None: the lever bounds
+        over all configurations are used instead of the local ones."""
         self.floor_m = cfg.safety_floor_m
         self.gain = cfg.safety_gain
         self.separation_speed_m_s = cfg.separation_speed_m_s
@@ -116,6 +132,34 @@ class SelfCollisionSafety:
         self.v_rec = np.minimum(robot.config.ik.recovery_speed_rad_s, robot.v_max)
         self.recovery_weight = cfg.recovery_weight
         self.empty = SafetyRows(np.zeros(0, dtype=np.intp), np.zeros((0, robot.nv)), np.zeros(0))
+
+    def reach_m(self, lb: np.ndarray, ub: np.ndarray, dt_s: float) -> np.ndarray:
+        """Per pair, a bound [m] on ``|g| T``: the most the linearised distance closes during
+        this step, the lead and a stop for any ``x`` within ``[lb, ub]`` [rad/s], with the
+        gradient bound at the current configuration (:meth:`PairDistances.local_lever`, which
+        also bounds the exact gradients :meth:`rows` filters with)."""
+        v = np.maximum(np.abs(lb), np.abs(ub))
+        travel = v * (2.0 * dt_s) + v * v / (2.0 * self.a_max)
+        return self._lever() @ travel
+
+    def _lever(self) -> np.ndarray:
+        """The gradient bound of the configuration of the last ``pairs.distances`` call."""
+        if self.data is None:
+            return self.pairs.lever
+        return self.pairs.local_lever(self.data)
+
+    def broad_phase_m(
+        self, activation_m: float, lb: np.ndarray, ub: np.ndarray, dt_s: float
+    ) -> np.ndarray:
+        """Per-pair broad-phase threshold [m] for :meth:`PairDistances.distances`: above every
+        distance at which the barrier (``activation_m``) or this layer (:meth:`within_reach`)
+        acts, plus the pair's largest closing over one step at the bounds (and 0.1 mm), so a
+        pair reported at its lower bound gets neither a barrier term nor a row. Call it after
+        the geometry placements are updated (as ``distances`` does with a callable)."""
+        v = np.maximum(np.abs(lb), np.abs(ub))
+        reach = self.floor_m + (self.reach_m(lb, ub, dt_s) + 1e-9) / self.gain
+        step = self._lever() @ (v * dt_s)
+        return np.maximum(reach, activation_m) + step + 1e-4
 
     def within_reach(
         self,
@@ -127,12 +171,12 @@ class SelfCollisionSafety:
     ) -> np.ndarray:
         """Indices of the pairs that could reach the floor during this step, the lead and a
         stop, for any ``x`` within ``[lb, ub]`` [rad/s] (see the module docstring), except
-        the ``exclude`` mask (bodies in contact: see :meth:`recovery_terms`)."""
+        the ``exclude`` mask (bodies in contact: see :meth:`recovery_terms`). The rows of the
+        pairs left out would all be dropped by :meth:`rows`' own test, which uses the exact
+        gradients (bounded by :meth:`reach_m`'s)."""
         if h.size == 0:
             return np.zeros(0, dtype=np.intp)
-        v = np.maximum(np.abs(lb), np.abs(ub))
-        travel = v * (2.0 * dt_s) + v * v / (2.0 * self.a_max)
-        reach = self.pairs.lever @ travel
+        reach = self.reach_m(lb, ub, dt_s)
         near = self.gain * (h - self.floor_m) < reach + 1e-9
         return np.flatnonzero(near if exclude is None else near & ~exclude)
 

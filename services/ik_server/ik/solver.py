@@ -77,7 +77,9 @@ class IkStep:
     active_pairs: list[tuple[str, str, float]] = field(default_factory=list)
     """``(geometry a, geometry b, signed distance [m])`` of pairs within activation distance."""
     min_distance_m: float = float("inf")
-    """Minimum signed distance over all checked pairs at ``q`` [m]."""
+    """Minimum signed distance over all checked pairs at ``q`` [m]: exact when some pair is
+    within the broad phase's threshold (the barrier's activation or more), else a lower bound
+    that is itself beyond that threshold."""
     safety_rows: int = 0
     """Number of safety rows (pairs within reach that the bounds could take below the floor)."""
     guarded_pairs: list[tuple[str, str, float]] = field(default_factory=list)
@@ -165,7 +167,10 @@ class TeleopIk:
         self.barrier = SelfCollisionBarrier(robot, self.pairs)
         cfg = robot.config.ik
         self.safety = SelfCollisionSafety(
-            robot, self.pairs, cfg.acceleration_share * np.asarray(robot.a_max, dtype=float)
+            robot,
+            self.pairs,
+            cfg.acceleration_share * np.asarray(robot.a_max, dtype=float),
+            self.data,
         )
         self._aux_pairs = PairDistances(robot)
         self.damping_bias = cfg.damping_bias
@@ -293,7 +298,9 @@ class TeleopIk:
         lb, ub = self.bounds(q, dt)
         involved |= (lb > 0.0) | (ub < 0.0)
 
-        h = self.pairs.distances(self.data)
+        h = self.pairs.distances(
+            self.data, lambda: self.safety.broad_phase_m(self.barrier.activation_m, lb, ub, dt)
+        )
         contact = self.pairs.in_contact(h)
         near = self.barrier.active(h, contact)
         reach = self.safety.within_reach(h, lb, ub, dt, contact)
