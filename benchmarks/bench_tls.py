@@ -7,11 +7,13 @@ Two measurements, each alternating plain and mTLS rounds so that load drifts hit
    mutual authentication and the access control of ``astro-teleop up --secure`` (the same
    topology both ways, so the difference is TLS + ACL). The default plain stack's topology,
    peer to peer, is printed too.
-2. **The stack**: ``astro-teleop up`` and ``astro-teleop up --secure`` (the scripted operator
-   driving), observed for ``--seconds`` each: tracker sensed -> joint command sent (for each
-   tracker frame, the first command computed from it: ``stamp_ns - origin_ns`` of its header),
-   which crosses two links (gateway -> IK through the router in secure mode, directly between
-   peers in plain mode).
+2. **The stack**: the router, bridge, IK server and scripted gateway as processes, linked three
+   ways: plain TCP peers (the default: gateway -> IK directly), plain TCP clients of the
+   router, and mutual-TLS clients with access control (``--secure``), observed for
+   ``--seconds`` each: tracker sensed -> joint command sent (for each tracker frame, the first
+   command computed from it: ``stamp_ns - origin_ns`` of its header). mTLS's own cost is the
+   difference between the two client variants; the difference to the peers adds the detour
+   through the router that the access control needs.
 
     python benchmarks/bench_tls.py --rounds 2 --seconds 15
 """
@@ -35,7 +37,7 @@ import zenoh
 from astro_teleop.common import pki
 from astro_teleop.common.access import router_acl
 from astro_teleop.common.keys import Keys
-from astro_teleop.common.messages import DropCounter, JointCommand
+from astro_teleop.common.messages import DropCounter, JointCommand, TrackerFrame
 from astro_teleop.common.runtime import Inbox
 from astro_teleop.common.tls import ZenohTls
 from astro_teleop.common.zenoh_session import ZenohConfig, open_session
@@ -119,44 +121,82 @@ def hop_round(certs: Path, n: int, size: int) -> dict[str, list[float]]:
     return out
 
 
-def stack_round(certs: Path, secure: bool, seconds: float) -> list[float]:
-    """``up`` (or ``up --secure``) for ``seconds``: tracker sensed -> command sent [ms]."""
+STACK_VARIANTS = {
+    "plain tcp, peers (the default stack)": "peer",
+    "plain tcp, clients of the router": "client",
+    "mTLS + ACL, clients of the router (--secure)": "secure",
+}
+
+
+def stack_round(certs: Path, variant: str, seconds: float) -> list[float]:
+    """The router, bridge, IK and scripted gateway as processes, linked as ``variant`` says,
+    for ``seconds``: tracker sensed -> command sent [ms], per tracker frame."""
     port = _free_port()
-    cmd = [*CLI, "up", "--port", str(port), "--preview-port", str(_free_port())]
-    if secure:
-        cmd += ["--secure", "--certs-dir", str(certs)]
-    proc = subprocess.Popen(
-        cmd, stdout=subprocess.PIPE, text=True, start_new_session=True, preexec_fn=die_with_parent
-    )
+    if variant == "secure":
+        endpoint = f"tls/127.0.0.1:{port}"
+        router = ["router", "--certs", str(certs), "--listen", endpoint]
+        links = ["--certs", str(certs), "--connect", endpoint]
+        watch = ZenohConfig(mode="client", connect=[endpoint], tls=_tls(certs, "recorder"))
+    else:
+        endpoint = f"tcp/127.0.0.1:{port}"
+        router = ["router", "--listen", endpoint]
+        links = ["--mode", variant, "--connect", endpoint]
+        if variant == "peer":
+            links += ["--listen", "tcp/127.0.0.1:0"]
+        watch = ZenohConfig(mode="client", connect=[endpoint])
+    quiet = ["--log-level", "WARNING"]
+    procs = [_spawn([*router, *quiet])]
     first: dict[int, float] = {}
     try:
-        for line in proc.stdout:  # type: ignore[union-attr]
-            if "preview at" in line:
+        for line in procs[0].stdout:  # type: ignore[union-attr]
+            if "router listening" in line:
                 break
-        if secure:
-            cfg = ZenohConfig(
-                mode="client", connect=[f"tls/127.0.0.1:{port}"], tls=_tls(certs, "recorder")
-            )
-        else:
-            cfg = ZenohConfig(
-                mode="peer", connect=[f"tcp/127.0.0.1:{port}"], listen=["tcp/127.0.0.1:0"]
-            )
+        procs += [_spawn([name, *links, *quiet]) for name in ("bridge", "ik", "gateway")]
+
+        frames: set[int] = set()  # origin_ns of the operator's frames
 
         def on_command(rec) -> None:  # type: ignore[no-untyped-def]
             h = rec.msg.header
-            first.setdefault(h.origin_ns, (h.stamp_ns - h.origin_ns) * 1e-6)
+            if h.origin_ns in frames:  # computed from a tracker frame (not a hold)
+                first.setdefault(h.origin_ns, (h.stamp_ns - h.origin_ns) * 1e-6)
 
         inbox = Inbox(JointCommand, DropCounter(), on_message=on_command)
-        with open_session(cfg) as s:
-            sub = s.declare_subscriber(Keys().joint_command, inbox.on_sample)
-            threading.Event().wait(2.0)  # settle
+        trackers = Inbox(
+            TrackerFrame, DropCounter(), on_message=lambda r: frames.add(r.msg.header.origin_ns)
+        )
+        with open_session(watch) as s:
+            subs = [
+                s.declare_subscriber(Keys().trackers, trackers.on_sample),
+                s.declare_subscriber(Keys().joint_command, inbox.on_sample),
+            ]
+            wait = threading.Event()
+            deadline = time.monotonic() + 60.0
+            while not first and time.monotonic() < deadline:
+                wait.wait(0.2)
+            wait.wait(2.0)  # settle
             first.clear()
-            threading.Event().wait(seconds)
-            sub.undeclare()
+            wait.wait(seconds)
+            for sub in subs:
+                sub.undeclare()
     finally:
-        os.killpg(proc.pid, signal.SIGINT)
-        proc.wait(15)
+        for p in reversed(procs):
+            os.killpg(p.pid, signal.SIGINT)
+            try:
+                p.wait(15)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
     return list(first.values())
+
+
+def _spawn(args: list[str]) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [*CLI, *args],
+        stdout=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        preexec_fn=die_with_parent,
+    )
 
 
 def main() -> int:
@@ -166,7 +206,7 @@ def main() -> int:
     parser.add_argument("--hops", type=int, default=2000, help="puts per one-hop round")
     args = parser.parse_args()
     hops: dict[str, list[float]] = {}
-    stack: dict[str, list[float]] = {"up": [], "up --secure": []}
+    stack: dict[str, list[float]] = {name: [] for name in STACK_VARIANTS}
     with tempfile.TemporaryDirectory() as tmp:
         certs = Path(tmp) / "certs"
         pki.ensure_zenoh_certs(certs, pki.ROLES)
@@ -174,8 +214,8 @@ def main() -> int:
             for name, values in hop_round(certs, args.hops, 730).items():
                 hops.setdefault(name, []).extend(values)
         for _ in range(args.rounds):
-            stack["up"] += stack_round(certs, False, args.seconds)
-            stack["up --secure"] += stack_round(certs, True, args.seconds)
+            for name, variant in STACK_VARIANTS.items():
+                stack[name] += stack_round(certs, variant, args.seconds)
     print(
         f"mutual TLS vs plain TCP, {args.rounds} alternating rounds, {os.cpu_count()} cores, "
         f"load {os.getloadavg()[0]:.1f}"
@@ -188,8 +228,9 @@ def main() -> int:
     print(f"{'the stack: tracker sensed -> command sent':46s} {'p50 / p99 [ms]':>17s}   n")
     for name, values in stack.items():
         print(f"  {name:44s} {_pct(values):>17s}   {len(values)}")
-    delta = np.median(stack["up --secure"]) - np.median(stack["up"])
-    print(f"  {'up --secure - up, p50':44s} {delta:+10.3f}")
+    peer, client, secure = (float(np.median(v)) for v in stack.values())
+    print(f"  {'mTLS - plain, clients of the router, p50':44s} {secure - client:+10.3f}")
+    print(f"  {'mTLS clients - plain peers (the default), p50':44s} {secure - peer:+10.3f}")
     return 0
 
 
