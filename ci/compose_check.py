@@ -10,6 +10,9 @@ Prints one ``ok``/``FAIL`` line per check and exits 1 if any failed:
   whole observation (at least ``--window-s``); a second bridge or a restarted one shows as two;
 - the preview answers HTTP 200.
 
+With ``--certs DIR`` the session is a mutual-TLS client with DIR's ``recorder`` certificate
+(the stack of docker-compose.secure.yml).
+
 The session is a Zenoh client of the router (it joins no peer mesh) and is always closed.
 """
 
@@ -20,12 +23,15 @@ import sys
 import threading
 import time
 import urllib.request
+from pathlib import Path
 
 import numpy as np
 import zenoh
 
 from astro_teleop.common.keys import Keys
 from astro_teleop.common.messages import JointState, MessageError, decode
+from astro_teleop.common.pki import role_files
+from astro_teleop.common.tls import ZenohTls
 from astro_teleop.common.zenoh_session import ZenohConfig, open_session
 
 
@@ -77,7 +83,11 @@ def report(ok: bool, what: str, detail: str) -> bool:
 def check_joint_state(args: argparse.Namespace) -> bool:
     states = JointStates()
     keys = Keys(robot=args.robot_id)
-    cfg = ZenohConfig(mode="client", connect=[args.router])
+    tls = ZenohTls()
+    if args.certs:  # the secure stack: read it as the recorder role may
+        files = role_files(Path(args.certs), "recorder")
+        tls = ZenohTls(str(files.ca), str(files.cert), str(files.key))
+    cfg = ZenohConfig(mode="client", connect=[args.router], tls=tls)
     t0 = time.monotonic()
     with open_session(cfg) as session:
         sub = session.declare_subscriber(keys.joint_state, states.on_sample)
@@ -126,6 +136,7 @@ def main() -> int:
     p.add_argument("--router", required=True, help="router endpoint, e.g. tcp/127.0.0.1:7447")
     p.add_argument("--preview", required=True, help="preview URL, e.g. http://127.0.0.1:8080/")
     p.add_argument("--robot-id", default="astro")
+    p.add_argument("--certs", help="certificates folder: connect over mutual TLS as 'recorder'")
     p.add_argument("--timeout-s", type=float, default=60.0, help="wait this long for motion [s]")
     p.add_argument("--window-s", type=float, default=3.0, help="observe at least this long [s]")
     p.add_argument("--min-range-rad", type=float, default=0.05)

@@ -13,6 +13,8 @@
 # 4. Build the image, `compose up` with docker-compose.host.yml on free loopback ports, check:
 #    every service healthy with no restart, no bridge network, joint_state moves and comes from
 #    exactly one bridge, the preview answers HTTP 200 (ci/compose_check.py, over Zenoh from here).
+#    Then the same over mutual TLS with access control (docker-compose.secure.yml on top, with
+#    certificates made by `astro-teleop certs --zenoh` and mounted read-only).
 # 5. compose down, stop the dockerd it started, clean up: always, also on failure.
 #
 # Exit 0: every check passed, or skipped because no Docker engine can be started on this machine
@@ -46,9 +48,10 @@ skip() { say "SKIP: $*"; keep_logs=1; exit 0; }
 step() { step_t=$(date +%s.%N); say "$*"; }
 done_step() { say "  ... $* ($(elapsed "$step_t") s)"; }
 
+compose_extra=()  # the secure pass adds docker-compose.secure.yml
 compose() {
   docker compose --ansi never -p "$project" \
-    -f "$here/docker-compose.yml" -f "$here/docker-compose.host.yml" "$@"
+    -f "$here/docker-compose.yml" -f "$here/docker-compose.host.yml" "${compose_extra[@]}" "$@"
 }
 
 unmount_under() {  # every mount point below $1, deepest first (leftover nsfs, overlay, proc)
@@ -307,6 +310,31 @@ fi
   --preview "http://127.0.0.1:$preview_port/" --timeout-s 30 || failed=1
 
 check_containers "after the checks"
+((failed)) && exit 1
+
+# The same stack over mutual TLS with access control (docker-compose.secure.yml): certificates
+# made here, readable by the image's user only, mounted read-only; the checks' session is a
+# client with the recorder's certificate.
+step "secure: down, certificates, up with docker-compose.secure.yml"
+compose down --timeout 10 >>"$logs/down.log" 2>&1 || fail "compose down before the secure pass"
+secure_certs="$logs/certs"
+"$python" -m astro_teleop.services.cli certs --out "$secure_certs" --zenoh >"$logs/certs.log" 2>&1 ||
+  die "astro-teleop certs --zenoh failed (see $logs/certs.log)"
+if [[ $(id -u) -eq 0 ]]; then
+  chown -R 10001:10001 "$secure_certs"  # the image's user; the files stay 0600
+else
+  export ASTRO_TELEOP_UID="$(id -u)" ASTRO_TELEOP_GID="$(id -g)"  # run the containers as us
+fi
+export ASTRO_TELEOP_CERTS="$secure_certs" ASTRO_TELEOP_ROUTER_HOST=127.0.0.1 \
+  ASTRO_TELEOP_ROUTER_BIND=127.0.0.1 ASTRO_TELEOP_PREVIEW_BIND=127.0.0.1
+compose_extra=(-f "$here/docker-compose.secure.yml")
+compose up -d --no-build --wait --wait-timeout 180 >"$logs/up-secure.log" 2>&1 ||
+  fail "secure compose up --wait: $(grep -v '^ *$' "$logs/up-secure.log" | tail -n 1)"
+done_step "up (router tls/127.0.0.1:$router_port)"
+check_containers "secure, after up"
+"$python" "$here/ci/compose_check.py" --router "tls/127.0.0.1:$router_port" \
+  --certs "$secure_certs" --preview "http://127.0.0.1:$preview_port/" --timeout-s 30 || failed=1
+check_containers "secure, after the checks"
 
 ((failed)) && exit 1
 say "all checks passed"
