@@ -51,8 +51,16 @@ def _pct(values: list[float]) -> str:
     return f"{np.percentile(a, 50):7.2f} / {np.percentile(a, 99):7.2f}"
 
 
-def raw_zenoh_one_way_ms(endpoint: str, n: int, size: int) -> list[float]:
-    """One-way latency of raw puts of ``size`` bytes between two peer sessions [ms]."""
+def one_way_ms(
+    a_cfg: ZenohConfig,
+    b_cfg: ZenohConfig,
+    n: int,
+    size: int,
+    period_s: float = 0.002,
+    key: str = "bench/raw",
+) -> list[float]:
+    """One-way latency of ``n`` raw puts of ``size`` bytes, one per ``period_s``, from a
+    session opened with ``a_cfg`` to one opened with ``b_cfg`` [ms]."""
     got: list[float] = []
     done = threading.Event()
 
@@ -62,18 +70,23 @@ def raw_zenoh_one_way_ms(endpoint: str, n: int, size: int) -> list[float]:
         if len(got) >= n:
             done.set()
 
-    cfg = ZenohConfig(mode="peer", connect=[endpoint])
-    with open_session(cfg) as a, open_session(cfg) as b:
-        b.declare_subscriber("bench/raw", on_sample)
-        pub = a.declare_publisher("bench/raw", express=True)
+    with open_session(a_cfg) as a, open_session(b_cfg) as b:
+        b.declare_subscriber(key, on_sample)
+        pub = a.declare_publisher(key, express=True)
         tick = threading.Event()
         tick.wait(0.5)
         pad = b"\x00" * max(0, size - 8)
         for _ in range(n):
             pub.put(time.time_ns().to_bytes(8, "little") + pad)
-            tick.wait(0.002)
+            tick.wait(period_s)
         done.wait(2.0)
     return got
+
+
+def raw_zenoh_one_way_ms(endpoint: str, n: int, size: int) -> list[float]:
+    """One-way latency of raw puts of ``size`` bytes between two peer sessions [ms]."""
+    cfg = ZenohConfig(mode="peer", connect=[endpoint])
+    return one_way_ms(cfg, cfg, n, size)
 
 
 def codec_us(msg: object, n: int = 2000) -> tuple[float, float]:

@@ -32,7 +32,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-import zenoh
+from bench_stack_latency import one_way_ms
 
 from astro_teleop.common import pki
 from astro_teleop.common.access import router_acl
@@ -66,27 +66,8 @@ def _pct(values: list[float]) -> str:
 
 
 def one_hop_ms(a_cfg: ZenohConfig, b_cfg: ZenohConfig, n: int, size: int) -> list[float]:
-    """One-way latency of ``n`` puts of ``size`` bytes from session a to session b [ms]."""
-    got: list[float] = []
-    done = threading.Event()
-
-    def on_sample(sample: zenoh.Sample) -> None:
-        sent = int.from_bytes(sample.payload.to_bytes()[:8], "little")
-        got.append((time.time_ns() - sent) * 1e-6)
-        if len(got) >= n:
-            done.set()
-
-    with open_session(a_cfg) as a, open_session(b_cfg) as b:
-        b.declare_subscriber(HOP_KEY, on_sample)
-        pub = a.declare_publisher(HOP_KEY, express=True)
-        tick = threading.Event()
-        tick.wait(0.5)
-        pad = b"\x00" * max(0, size - 8)
-        for _ in range(n):
-            pub.put(time.time_ns().to_bytes(8, "little") + pad)
-            tick.wait(0.004)
-        done.wait(2.0)
-    return got
+    """One-way latency of ``n`` puts of ``size`` bytes at 250 Hz from session a to b [ms]."""
+    return one_way_ms(a_cfg, b_cfg, n, size, period_s=0.004, key=HOP_KEY)
 
 
 def hop_round(certs: Path, n: int, size: int) -> dict[str, list[float]]:

@@ -10,16 +10,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from frames import operator_frame
 
 from astro_teleop.common.config import from_mapping
 from astro_teleop.common.messages import (
-    GraspIntent,
     Header,
     JointState,
-    OperatorState,
-    Pose,
-    TrackerFrame,
-    TrackerPose,
     encode,
     now_ns,
 )
@@ -60,28 +56,16 @@ class Rig:
         assert self.ik.joint_state.receive(encode(msg), self.t_ns) is not None
 
     def frame(self) -> None:
-        t = now_ns()  # the server checks frame stamps against its wall clock
-        trackers = [
-            TrackerPose(name, Pose([x, y, z], [0.0, 0.0, 0.0, 1.0]), True, t)
-            for name, (x, y, z) in {
+        # The server checks frame stamps against its wall clock: stamped now.
+        msg = operator_frame(
+            self.frame_seq,
+            2,
+            {
                 "head": (0.1, 0.0, 0.6),
                 "left": (0.3, 0.2, 0.1),
                 "right": (0.3 + self.hand_dx_m, -0.2, 0.1),
                 "waist": (0.0, 0.0, 0.0),
-            }.items()
-        ]
-        msg = TrackerFrame(
-            header=Header(self.frame_seq, t, t, "gateway/0", 2),
-            trackers=trackers,
-            controllers=[],
-            operator=OperatorState(
-                enabled=True,
-                engaged_sets=["left_arm", "right_arm", "head", "torso"],
-                grasps=[GraspIntent("left", "power", 0.0), GraspIntent("right", "power", 0.0)],
-                hand_lock=False,
-                calibrated=True,
-            ),
-            frame="robot_base",
+            },
         )
         self.frame_seq += 1
         assert self.ik.trackers.receive(encode(msg), self.t_ns) is not None

@@ -22,23 +22,19 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
+from frames import operator_frame
 from netutil import free_port
 from stackutil import CLI, interrupt_and_wait, read_until, spawn
 
 from astro_teleop.common import pki
 from astro_teleop.common.keys import Keys
 from astro_teleop.common.messages import (
-    ControllerInput,
     Diagnostics,
     DropCounter,
-    GraspIntent,
     Header,
     JointCommand,
     JointState,
-    OperatorState,
-    Pose,
     TrackerFrame,
-    TrackerPose,
     encode,
     now_ns,
 )
@@ -129,33 +125,10 @@ class SecureStack:
 
     def operator_frame(self, dx_m: float) -> TrackerFrame:
         """The operator's frame: every tracker at a fixed pose, the right hand moved ``dx_m``."""
-        t = now_ns()
         self.seq += 1
-        trackers = [
-            TrackerPose(
-                name=name,  # type: ignore[arg-type]
-                pose=Pose([0.3 + (dx_m if name == "right" else 0.0), 0.0, 1.0], [0, 0, 0, 1]),
-                valid=True,
-                sensed_ns=t,
-            )
-            for name in ("head", "left", "right", "waist")
-        ]
-        return TrackerFrame(
-            header=Header(self.seq, t, t, "gateway/0", self.run_id),
-            trackers=trackers,
-            controllers=[
-                ControllerInput("left", "quest_touch"),
-                ControllerInput("right", "quest_touch"),
-            ],
-            operator=OperatorState(
-                enabled=True,
-                engaged_sets=["left_arm", "right_arm", "head", "torso"],
-                grasps=[GraspIntent("left", "power", 0.0), GraspIntent("right", "power", 0.0)],
-                hand_lock=False,
-                calibrated=True,
-            ),
-            frame="robot_base",
-        )
+        positions = {n: (0.3, 0.0, 1.0) for n in ("head", "left", "right", "waist")}
+        positions["right"] = (0.3 + dx_m, 0.0, 1.0)
+        return operator_frame(self.seq, self.run_id, positions, controllers=True)
 
     def for_1s(self, send) -> float:  # type: ignore[no-untyped-def]
         """Run ``send(i)`` at ~100 Hz for 1 s; how far any joint moved meanwhile [rad]."""
