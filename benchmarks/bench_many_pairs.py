@@ -30,7 +30,6 @@ import argparse
 import gc
 import math
 import os
-import sys
 import time
 from collections.abc import Generator
 from pathlib import Path
@@ -48,11 +47,9 @@ _ROMEO_DIR = Path(__file__).resolve().parents[1] / "tests" / "robots" / "romeo_u
 
 
 def romeo_config() -> Path:
-    """The Romeo upper-body config, its URDF and SRDF written from example-robot-data."""
-    sys.path.insert(0, str(_ROMEO_DIR))
-    from make_romeo_upper import ensure_romeo_upper
-
-    return ensure_romeo_upper()
+    """The Romeo upper-body config (example-robot-data's URDF and SRDF, legs and fingers
+    locked)."""
+    return _ROMEO_DIR / "romeo_upper.toml"
 
 
 def pose_tasks(robot: RobotModel) -> list[str]:

@@ -46,6 +46,8 @@ QUATERNION_NORM_TOLERANCE = 1e-3
 """Quaternions with ``abs(norm - 1)`` above this are rejected, never normalised [1]."""
 
 TrackerName = Literal["head", "left", "right", "waist"]
+TRACKER_NAMES: tuple[TrackerName, ...] = get_args(TrackerName)
+"""The trackers, in the order services list them."""
 Side = Literal["left", "right"]
 JointSetName = Literal["left_arm", "right_arm", "head", "torso"]
 """The joint sets an operator engages (clutches in); which joints each holds is the robot's."""

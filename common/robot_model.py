@@ -6,8 +6,17 @@ robot-specific, so a differently shaped upper body works by writing a new config
 
 Conventions:
     * Joint positions ``q`` [rad] (or [m] for prismatic joints), velocities [rad/s]. Only 1-DoF
-      joints (revolute, prismatic) are supported, so ``nq == nv`` and the order of ``q`` is the
-      order of :attr:`RobotModel.joint_names`.
+      joints (revolute, prismatic) are *active*, so ``nq == nv`` and the order of ``q`` is the
+      order of :attr:`RobotModel.joint_names`. Joints listed in ``joints.locked`` (names or
+      shell patterns) are removed by ``pinocchio.buildReducedModel`` at their ``neutral``
+      position (0 if unlisted), collision and visual geometry included; a ``floating`` root
+      joint (a free-flyer) is always locked, at the URDF's root placement (the identity). Every
+      joint that is not 1-DoF must be locked. :attr:`RobotModel.hardware_joint_names` are all
+      1-DoF joints of the URDF (active and locked), the robot's full joint vector.
+    * Extra frames (``frames.<name> = {parent, xyz, rpy}``) are added to the reduced model as
+      operational frames; tasks, hands and the teleop frames may name them.
+    * Paths in the TOML are relative to it, or ``dist://<distribution>/<path>``: a file of an
+      installed Python distribution (``importlib.metadata``), e.g. example-robot-data's meshes.
     * Targets and task poses are expressed in the *base frame* (``base_frame``), a frame fixed
       to the universe (the pedestal). Pinocchio's world is the URDF root link.
     * URDF has no capsule element: with ``collision.cylinders_as_capsules`` (default) every
@@ -25,6 +34,9 @@ seeded set of random postures. Other pairs in contact at neutral are a config er
 
 from __future__ import annotations
 
+import fnmatch
+import importlib.metadata
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
@@ -35,6 +47,7 @@ import pinocchio as pin
 from astro_teleop.common.collision_geometry import GeometryMode, LinkShape, convert_geometry
 from astro_teleop.common.collision_pairs import IgnoredPair, select_pairs, srdf_ignore_entries
 from astro_teleop.common.config import ConfigError, load_toml, require_positive
+from astro_teleop.common.messages import TRACKER_NAMES
 
 TaskType = Literal["pose", "orientation", "position_axis", "yaw", "posture", "relative_pose"]
 """Task types understood by the IK (``astro_teleop.services.ik_server.ik.tasks.TASK_TYPES``):
@@ -264,13 +277,89 @@ class IkConfig:
 
 
 @dataclass
+class JointsConfig:
+    """Which URDF joints are locked (``[joints]``): removed from the model, held in place."""
+
+    locked: list[str] = field(default_factory=list)
+    """Joint names or shell-style patterns (``"LFinger*"``) locked at their ``neutral``
+    position (0 if unlisted). Each entry must match a joint. Locked joints are not in
+    ``joint_state`` / ``joint_command``; the bridge's driver holds them. Zero velocity limits
+    are allowed on them."""
+
+
+@dataclass
+class FrameConfig:
+    """An extra frame (``[frames.<name>]``), fixed to a parent frame."""
+
+    parent: str
+    """Frame (link, joint or earlier extra frame) the new frame is fixed to."""
+    xyz: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    """Position of the new frame in the parent frame [m]."""
+    rpy: list[float] = field(default_factory=lambda: [0.0, 0.0, 0.0])
+    """Orientation in the parent frame: roll, pitch, yaw [rad] (URDF convention,
+    ``R = Rz(yaw) Ry(pitch) Rx(roll)``)."""
+
+    def __post_init__(self) -> None:
+        for name in ("xyz", "rpy"):
+            values = getattr(self, name)
+            if len(values) != 3 or not all(math.isfinite(v) for v in values):
+                raise ConfigError(name, f"expected 3 finite numbers, got {values}")
+
+
+@dataclass
+class WorkspaceBox:
+    """An axis-aligned box in the robot base frame [m]."""
+
+    min_m: list[float]
+    """Lower corner (x, y, z) [m]."""
+    max_m: list[float]
+    """Upper corner (x, y, z) [m]."""
+
+    def __post_init__(self) -> None:
+        if len(self.min_m) != 3 or len(self.max_m) != 3:
+            raise ConfigError("min_m", "min_m and max_m need 3 values (x, y, z)")
+        for i, (lo, hi) in enumerate(zip(self.min_m, self.max_m, strict=True)):
+            if lo > hi:
+                raise ConfigError(f"max_m[{i}]", f"{hi} is below min_m[{i}] = {lo}")
+
+
+@dataclass
+class TeleopConfig:
+    """How an operator's trackers meet this robot (``[teleop]``): read by the tracker gateway
+    (calibration, workspace clamp) and the MR preview (virtual trackers, first-person view).
+
+    The tracker frames are not a key: each tracker's frame is the ``frame`` of the first task
+    it drives (``tasks.<name>.tracker``); a tracker no task follows uses ``base_frame``.
+    """
+
+    base_height_m: float = 0.70
+    """Height of the base frame above the floor the operator stands on [m]: the calibration
+    scales the operator's head height to the head frame's height above that floor."""
+    first_person_frame: str = ""
+    """Frame the preview's first-person camera rides on (x forward, z up); "" = the head
+    tracker's frame."""
+    workspace: dict[str, WorkspaceBox] = field(default_factory=dict)
+    """Hand tracker (``left``, ``right``) -> box the gateway clamps its targets into (base
+    frame) [m]; a hand without a box is not clamped."""
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.base_height_m <= 3.0:
+            raise ConfigError("base_height_m", f"must be in [0, 3], got {self.base_height_m}")
+        for side in self.workspace:
+            if side not in ("left", "right"):
+                raise ConfigError(
+                    f"workspace.{side}", "unknown hand tracker; valid choices: left, right"
+                )
+
+
+@dataclass
 class RobotConfig:
     """Everything robot-specific, loaded from the robot's TOML file."""
 
     name: str
     """Robot name."""
     urdf: Path
-    """URDF path, relative to the TOML file."""
+    """URDF path, relative to the TOML file, or ``dist://<distribution>/<path in it>``."""
     base_frame: str
     """Frame (fixed to the universe) in which targets and task poses are expressed."""
     joint_sets: dict[str, list[str]]
@@ -279,7 +368,8 @@ class RobotConfig:
     tasks: dict[str, TaskConfig]
     """Task name -> task."""
     neutral: dict[str, float] = field(default_factory=dict)
-    """Neutral posture, joint name -> position [rad]; joints not listed are at 0."""
+    """Neutral posture, joint name -> position [rad]; joints not listed are at 0. Locked joints
+    are held at their entry here."""
     hands: dict[str, HandConfig] = field(default_factory=dict)
     """Hand name (``left``, ``right``) -> hand frames."""
     grasp_types: list[str] = field(default_factory=lambda: ["power", "pinch"])
@@ -290,10 +380,15 @@ class RobotConfig:
     """Joint acceleration limit of every setpoint the robot executes [rad/s^2]: the bridge's
     limiter enforces it, and the IK commands within ``ik.acceleration_share`` of it."""
     package_dirs: list[Path] = field(default_factory=list)
-    """Extra mesh search directories, relative to the TOML file (the URDF's folder is added)."""
+    """Extra mesh search directories, relative to the TOML file or ``dist://`` (the URDF's
+    folder is added)."""
     hand_lock_task: str = ""
     """Name of the ``relative_pose`` task that holds the hands' relative pose while the
     hand-offset lock is engaged ("" if the robot has none)."""
+    joints: JointsConfig = field(default_factory=JointsConfig)
+    frames: dict[str, FrameConfig] = field(default_factory=dict)
+    """Extra frame name -> its parent and placement (added before any name is checked)."""
+    teleop: TeleopConfig = field(default_factory=TeleopConfig)
     collision: CollisionConfig = field(default_factory=CollisionConfig)
     ik: IkConfig = field(default_factory=IkConfig)
 
@@ -359,7 +454,8 @@ class RobotModel:
     collision_data: pin.GeometryData
     visual_model: pin.GeometryModel
     joint_names: list[str]
-    """Actuated joints, in ``q`` / ``v`` order."""
+    """Active (actuated, not locked) joints, in ``q`` / ``v`` order: the joints of
+    ``joint_state`` and ``joint_command``."""
     q_neutral: np.ndarray
     """Neutral posture [rad]."""
     q_lower: np.ndarray
@@ -377,6 +473,16 @@ class RobotModel:
     ignored_pairs: list[IgnoredPair] = field(default_factory=list)
     """Pairs of geometries on different bodies that are not checked, with the reason
     (:mod:`astro_teleop.common.collision_pairs`)."""
+    hardware_joint_names: list[str] = field(default_factory=list)
+    """Every 1-DoF joint of the URDF, active and locked, in URDF (Pinocchio) order: the
+    robot's full joint vector, which the bridge's driver maps ``q`` onto."""
+    locked_positions: dict[str, float] = field(default_factory=dict)
+    """Locked 1-DoF joint -> the position it is held at [rad] (its ``neutral`` entry or 0)."""
+    tracker_frames: dict[str, str] = field(default_factory=dict)
+    """Tracker (``head``, ``left``, ``right``, ``waist``) -> the frame of the first task it
+    drives, or ``base_frame`` if it drives none."""
+    first_person_frame: str = ""
+    """``teleop.first_person_frame``, or the head tracker's frame when that is empty."""
 
     @property
     def nv(self) -> int:
@@ -409,6 +515,20 @@ class RobotModel:
         return q
 
 
+def resolve_robot_config(value: str | Path = "", robot_id: str = "astro") -> Path:
+    """The robot TOML a service's ``robot_config`` names: a path (it has a ``.toml`` suffix or
+    a directory part), the name of a built-in robot, or "" for the built-in robot named
+    ``robot_id`` (``[network] robot_id``) if there is one, else Astro."""
+    text = str(value)
+    if not text:
+        name = robot_id if (_ROBOTS_DIR / robot_id / f"{robot_id}.toml").is_file() else "astro"
+        return builtin_robot_config(name)
+    path = Path(text)
+    if path.suffix or len(path.parts) > 1:
+        return path
+    return builtin_robot_config(text)
+
+
 def builtin_robot_config(name: str = "astro") -> Path:
     """Path of the TOML config of a robot shipped with the package (``common/robots/<name>``)."""
     path = _ROBOTS_DIR / name / f"{name}.toml"
@@ -438,24 +558,108 @@ def load_robot(config_path: str | Path, choose_pairs: bool = True) -> RobotModel
         raise ConfigError(exc.key, exc.reason, str(config_path)) from None
 
 
-def _build(config: RobotConfig, config_path: Path, select: bool = True) -> RobotModel:
-    root = config_path.parent
-    urdf_path = (root / config.urdf).resolve()
-    if not urdf_path.is_file():
-        raise ConfigError("urdf", f"URDF file not found: {urdf_path}")
-    package_dirs = [urdf_path.parent] + [(root / p).resolve() for p in config.package_dirs]
-    dirs = [str(p) for p in package_dirs]
-    model = pin.buildModelFromUrdf(str(urdf_path))
-    collision_model = pin.buildGeomFromUrdf(model, str(urdf_path), pin.COLLISION, package_dirs=dirs)
-    visual_model = pin.buildGeomFromUrdf(model, str(urdf_path), pin.VISUAL, package_dirs=dirs)
+def _resolve_path(root: Path, path: Path, key: str) -> Path:
+    """``path`` relative to ``root``, or ``dist://<distribution>/<path>`` in an installed
+    Python distribution."""
+    text = str(path)
+    if not text.startswith("dist:"):
+        return (root / path).resolve()
+    dist_name, _, inner = text.removeprefix("dist:").lstrip("/").partition("/")
+    try:
+        dist = importlib.metadata.distribution(dist_name)
+    except importlib.metadata.PackageNotFoundError:
+        raise ConfigError(
+            key, f"{text}: Python distribution {dist_name!r} is not installed"
+        ) from None
+    return Path(str(dist.locate_file(inner))).resolve()
 
+
+def _locked_joints(model: pin.Model, config: RobotConfig) -> list[int]:
+    """Joint indices to lock: ``joints.locked`` (names or patterns), plus a floating root."""
+    names = [model.names[j] for j in range(1, model.njoints)]
+    locked: set[int] = set()
+    for k, pattern in enumerate(config.joints.locked):
+        hits = [n for n in names if fnmatch.fnmatchcase(n, pattern)]
+        if not hits:
+            raise ConfigError(
+                f"joints.locked[{k}]",
+                f"{pattern!r} matches no joint; valid choices: {', '.join(names)}",
+            )
+        locked.update(int(model.getJointId(n)) for n in hits)
     for j in range(1, model.njoints):
-        if model.joints[j].nq != 1 or model.joints[j].nv != 1:
+        if model.joints[j].shortname() == "JointModelFreeFlyer":
+            locked.add(j)  # a floating base: held at the URDF's root placement
+        elif j not in locked and (model.joints[j].nq != 1 or model.joints[j].nv != 1):
             raise ConfigError(
                 "urdf",
                 f"joint {model.names[j]!r} has nq={model.joints[j].nq}, nv={model.joints[j].nv};"
-                " only 1-DoF joints (revolute, prismatic) are supported",
+                " only 1-DoF joints (revolute, prismatic) can be active: add it to "
+                "joints.locked",
             )
+    return sorted(locked)
+
+
+def _add_frames(model: pin.Model, config: RobotConfig) -> None:
+    """Add the ``frames`` table's extra frames (operational frames) to ``model``."""
+    for name, frame in config.frames.items():
+        key = f"frames.{name}"
+        if model.existFrame(name):
+            raise ConfigError(key, f"a frame named {name!r} exists already")
+        parent_id = _frame_id(model, frame.parent, f"{key}.parent")
+        parent = model.frames[parent_id]
+        local = pin.SE3(pin.rpy.rpyToMatrix(*frame.rpy), np.array(frame.xyz, dtype=float))
+        model.addFrame(
+            pin.Frame(name, parent.parentJoint, parent_id, parent.placement * local, pin.OP_FRAME)
+        )
+
+
+def _build(config: RobotConfig, config_path: Path, select: bool = True) -> RobotModel:
+    root = config_path.parent
+    urdf_path = _resolve_path(root, config.urdf, "urdf")
+    if not urdf_path.is_file():
+        raise ConfigError("urdf", f"URDF file not found: {urdf_path}")
+    package_dirs = [urdf_path.parent] + [
+        _resolve_path(root, p, f"package_dirs[{k}]") for k, p in enumerate(config.package_dirs)
+    ]
+    dirs = [str(p) for p in package_dirs]
+    full = pin.buildModelFromUrdf(str(urdf_path))
+    full_collision = pin.buildGeomFromUrdf(full, str(urdf_path), pin.COLLISION, package_dirs=dirs)
+    full_visual = pin.buildGeomFromUrdf(full, str(urdf_path), pin.VISUAL, package_dirs=dirs)
+
+    locked = _locked_joints(full, config)
+    full_names = [full.names[j] for j in range(1, full.njoints)]
+    hardware_names = [
+        full.names[j] for j in range(1, full.njoints) if full.joints[j].nq == full.joints[j].nv == 1
+    ]
+    valid_all = ", ".join(full_names)
+    for name in config.neutral:
+        if name not in full_names:
+            raise ConfigError(f"neutral.{name}", f"unknown joint; valid choices: {valid_all}")
+    q_ref = pin.neutral(full)
+    locked_positions: dict[str, float] = {}
+    for j in locked:
+        name, jm = full.names[j], full.joints[j]
+        if jm.nq != 1:
+            continue  # a free-flyer or other multi-DoF joint: at its neutral (identity)
+        value = float(config.neutral.get(name, 0.0))
+        lo, hi = full.lowerPositionLimit[jm.idx_q], full.upperPositionLimit[jm.idx_q]
+        if not lo <= value <= hi:
+            raise ConfigError(
+                f"neutral.{name}",
+                f"locked joint: {value} outside the limits [{lo}, {hi}] (set its neutral entry)",
+            )
+        q_ref[jm.idx_q] = value
+        locked_positions[name] = value
+    if locked:
+        model, (collision_model, visual_model) = pin.buildReducedModel(
+            full, [full_collision, full_visual], locked, q_ref
+        )
+    else:
+        model, collision_model, visual_model = full, full_collision, full_visual
+    if model.njoints < 2:
+        raise ConfigError("joints.locked", "every joint is locked: nothing left to move")
+    _add_frames(model, config)
+
     joint_names = [model.names[j] for j in range(1, model.njoints)]
     valid_joints = ", ".join(joint_names)
 
@@ -475,12 +679,15 @@ def _build(config: RobotConfig, config_path: Path, select: bool = True) -> Robot
         if not q_lower[i] <= q_upper[i]:
             raise ConfigError("urdf", f"joint {name!r} has lower limit above upper limit")
         if not v_max[i] > 0.0:
-            raise ConfigError("urdf", f"joint {name!r} has no positive velocity limit")
+            raise ConfigError(
+                "urdf",
+                f"joint {name!r} has no positive velocity limit (lock it: joints.locked)",
+            )
 
     q_neutral = np.zeros(model.nq)
     for name, value in config.neutral.items():
         if name not in joint_names:
-            raise ConfigError(f"neutral.{name}", f"unknown joint; valid choices: {valid_joints}")
+            continue  # a locked joint (checked above)
         i = joint_names.index(name)
         if not q_lower[i] <= value <= q_upper[i]:
             raise ConfigError(
@@ -496,9 +703,10 @@ def _build(config: RobotConfig, config_path: Path, select: bool = True) -> Robot
             raise ConfigError(f"joint_sets.{set_name}", "a joint set needs at least one joint")
         for k, joint in enumerate(members):
             if joint not in joint_names:
+                why = " (it is locked)" if joint in locked_positions else ""
                 raise ConfigError(
                     f"joint_sets.{set_name}[{k}]",
-                    f"unknown joint {joint!r}; valid choices: {valid_joints}",
+                    f"unknown joint {joint!r}{why}; valid choices: {valid_joints}",
                 )
         if len(set(members)) != len(members):
             raise ConfigError(f"joint_sets.{set_name}", "a joint is listed twice")
@@ -510,6 +718,13 @@ def _build(config: RobotConfig, config_path: Path, select: bool = True) -> Robot
     for name, hand in config.hands.items():
         _frame_id(model, hand.palm_frame, f"hands.{name}.palm_frame")
         _frame_id(model, hand.tool_frame, f"hands.{name}.tool_frame")
+    tracker_frames: dict[str, str] = {}
+    for task in config.tasks.values():
+        if task.tracker and task.frame:
+            tracker_frames.setdefault(task.tracker, task.frame)
+    tracker_frames = {t: tracker_frames.get(t, config.base_frame) for t in TRACKER_NAMES}
+    first_person = config.teleop.first_person_frame or tracker_frames["head"]
+    _frame_id(model, first_person, "teleop.first_person_frame")
 
     cc = config.collision
     convert_geometry(
@@ -522,7 +737,8 @@ def _build(config: RobotConfig, config_path: Path, select: bool = True) -> Robot
     )
     srdf = []
     if cc.srdf is not None:
-        srdf = srdf_ignore_entries(model, collision_model, (root / cc.srdf).resolve())
+        srdf_path = _resolve_path(root, cc.srdf, "collision.srdf")
+        srdf = srdf_ignore_entries(model, collision_model, srdf_path)
     pairs: list[tuple[int, int]] = []
     ignored_pairs: list[IgnoredPair] = []
     if select:
@@ -562,6 +778,10 @@ def _build(config: RobotConfig, config_path: Path, select: bool = True) -> Robot
         base_placement=base_placement,
         collision_pairs=names,
         ignored_pairs=ignored_pairs,
+        hardware_joint_names=hardware_names,
+        locked_positions=locked_positions,
+        tracker_frames=tracker_frames,
+        first_person_frame=first_person,
     )
 
 

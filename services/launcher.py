@@ -85,7 +85,8 @@ class UpConfig(ServiceBase):
         source: what drives the robot: ``scripted`` demo motions, the preview's ``virtual``
             trackers, a ``webxr`` headset, or a ``replay`` of ``replay_file``.
         preview_host / preview_port: where the browser preview is served.
-        robot_config: robot config TOML for every service ("" = the built-in Astro).
+        robot_config: robot config TOML (or built-in robot name) for all four services, passed
+            as their ``--robot-config`` ("" = each service's own ``robot_config``).
         configs: a config file per service.
         duration_s: stop by itself after this long (0: run until Ctrl-C) [s].
         stop_timeout_s: grace period before children are killed on stop [s].
@@ -253,7 +254,7 @@ def child_commands(cfg: UpConfig, log_level: str) -> dict[str, list[str]]:
     if cfg.source == "virtual":
         cmds["preview"].append("--virtual-trackers")
     else:
-        gateway = [*service("gateway"), "--source", cfg.source]
+        gateway = [*service("gateway"), *robot, "--source", cfg.source]
         if cfg.source == "scripted":
             # The demo operator calibrates itself; keep that away from a real operator's file.
             gateway += [

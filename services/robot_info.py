@@ -24,7 +24,7 @@ from typing import get_args
 from astro_teleop.common.collision_pairs import ProposedPair, propose_ignore
 from astro_teleop.common.config import ConfigError
 from astro_teleop.common.messages import JointSetName
-from astro_teleop.common.robot_model import RobotModel, builtin_robot_config, load_robot
+from astro_teleop.common.robot_model import RobotModel, load_robot, resolve_robot_config
 
 PAIR_SAMPLES = 2000
 """Default random postures of ``robot pairs`` (MoveIt's is 10 000; 2 000 runs in seconds)."""
@@ -34,7 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--robot-config",
         metavar="TOML",
-        help="robot config TOML (default: the built-in Astro config)",
+        help="robot config TOML or built-in robot name (default: the built-in Astro config)",
     )
     sub = parser.add_subparsers(dest="robot_command", metavar="SUBCOMMAND")
     pairs = sub.add_parser(
@@ -81,6 +81,16 @@ def describe(robot: RobotModel) -> str:
                 f"    task {name} ({t.type}): tracker {t.tracker or '-'}, frame {t.frame}, "
                 f"joint set {t.joint_set}"
             )
+    if robot.locked_positions:
+        locked = ", ".join(f"{j} at {v:+.3f}" for j, v in robot.locked_positions.items())
+        lines += ["", f"locked joints ({len(robot.locked_positions)}): {locked}"]
+    if cfg.frames:
+        lines += ["", "extra frames:"]
+        lines += [
+            f"  {n}: on {f.parent}, xyz {f.xyz} m, rpy {f.rpy} rad" for n, f in cfg.frames.items()
+        ]
+    frames = ", ".join(f"{t} -> {f}" for t, f in robot.tracker_frames.items())
+    lines += ["", f"tracker frames: {frames}; first-person frame: {robot.first_person_frame}"]
     lines += ["", f"grasp types: {', '.join(cfg.grasp_types)}"]
     lines += ["", f"collision pairs checked: {len(robot.collision_pairs)}"]
     lines += [f"  {a} - {b}" for a, b in robot.collision_pairs]
@@ -92,7 +102,7 @@ def describe(robot: RobotModel) -> str:
 def run(args: argparse.Namespace) -> int:
     if getattr(args, "robot_command", None) == "pairs":
         return run_pairs(Path(args.config), args.samples, args.write)
-    path = args.robot_config or builtin_robot_config("astro")
+    path = resolve_robot_config(args.robot_config or "")
     print(describe(load_robot(path)))
     return 0
 

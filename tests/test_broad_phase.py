@@ -7,6 +7,9 @@ closed-loop IK runs with and without the broad phase give the same commands.
 
 from __future__ import annotations
 
+import importlib.metadata
+from pathlib import Path
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -15,19 +18,15 @@ from astro_teleop.common.robot_model import RobotModel, builtin_robot_config, lo
 from astro_teleop.services.ik_server.ik import TeleopIk
 from astro_teleop.services.ik_server.ik.distances import PairDistances
 
+ROMEO = Path(__file__).resolve().parent / "robots" / "romeo_upper" / "romeo_upper.toml"
+
 
 def _romeo() -> RobotModel:
-    pytest.importorskip("cmeel")
     try:
-        from robots.romeo_upper.make_romeo_upper import ensure_romeo_upper
-    except ImportError:  # pragma: no cover
-        pytest.skip("tests/robots/romeo_upper not importable")
-    try:
-        return load_robot(ensure_romeo_upper())
-    except Exception as exc:  # PackageNotFoundError when example-robot-data is absent
-        if type(exc).__name__ == "PackageNotFoundError":
-            pytest.skip("example-robot-data is not installed")
-        raise
+        importlib.metadata.distribution("example-robot-data")
+    except importlib.metadata.PackageNotFoundError:
+        pytest.skip("example-robot-data is not installed")
+    return load_robot(ROMEO)
 
 
 @pytest.fixture(scope="module", params=["astro", "romeo_upper"])

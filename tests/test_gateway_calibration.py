@@ -11,6 +11,7 @@ from helpers_gateway import TRACKERS, ScaledOperator, random_rotation, sample
 
 from astro_teleop.common.config import ConfigError, from_mapping
 from astro_teleop.common.messages import Pose
+from astro_teleop.common.robot_model import TeleopConfig
 from astro_teleop.services.tracker_gateway.calibration import (
     CalibrationError,
     compute_calibration,
@@ -166,12 +167,13 @@ def test_motion_scaling_per_joint_set_scales_displacement(robot):
 def test_workspace_box_clamps_hand_targets(robot):
     op = ScaledOperator(robot, 1.0, 0.0, (0, 0))
     cal = compute_calibration(sample(op.neutral()), robot)
-    ws = from_mapping(
-        WorkspaceConfig,
-        {"left": {"min_m": [0.2, 0.0, 0.4], "max_m": [0.5, 0.4, 0.8]}},
-        "workspace",
+    teleop = from_mapping(
+        TeleopConfig,
+        {"workspace": {"left": {"min_m": [0.2, 0.0, 0.4], "max_m": [0.5, 0.4, 0.8]}}},
+        "teleop",
     )
-    mapper = PoseMapper(ScalingConfig(), ws)
+    box = teleop.workspace["left"]
+    mapper = PoseMapper(ScalingConfig(), WorkspaceConfig(), {"left": (box.min_m, box.max_m)})
     far = {
         n: (robot.positions_m[n] + np.array([1.0, -1.0, 2.0]), robot.rotations[n]) for n in TRACKERS
     }
@@ -186,7 +188,9 @@ def test_workspace_box_clamps_hand_targets(robot):
 
 
 def test_workspace_box_rejects_inverted_bounds():
-    with pytest.raises(ConfigError, match=r"workspace\.right\.max_m\[2\]"):
+    with pytest.raises(ConfigError, match=r"teleop\.workspace\.right\.max_m\[2\]"):
         from_mapping(
-            WorkspaceConfig, {"right": {"min_m": [0, 0, 1.0], "max_m": [1, 1, 0.5]}}, "workspace"
+            TeleopConfig,
+            {"workspace": {"right": {"min_m": [0, 0, 1.0], "max_m": [1, 1, 0.5]}}},
+            "teleop",
         )

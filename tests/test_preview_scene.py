@@ -302,7 +302,8 @@ def test_example_toml_is_the_defaults() -> None:
         ({"port": 0}, "port"),
         ({"render_rate_hz": 500.0}, "render_rate_hz"),
         ({"ghost_rgb": [0, 0]}, "ghost_rgb"),
-        ({"tracker_frames": {"head": "head", "tail": "x"}}, "tracker_frames.tail"),
+        ({"tracker_frames": {"head": "head"}}, "tracker_frames"),  # removed: the robot TOML's
+        ({"first_person_frame": "head_camera"}, "first_person_frame"),  # moved: robot TOML
         ({"zenoh": {"mode": "boss"}}, "zenoh.mode"),
     ],
 )

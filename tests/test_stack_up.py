@@ -6,6 +6,7 @@ import os
 import signal
 import subprocess
 import threading
+from pathlib import Path
 
 import numpy as np
 from netutil import free_port
@@ -81,3 +82,42 @@ def test_a_killed_up_leaves_no_service_running() -> None:
     for pid in survivors:  # do not leak them into the rest of the run
         os.kill(int(pid), signal.SIGKILL)
     assert survivors == [], "services outlived a killed launcher"
+
+
+def test_up_with_another_robot_config_reaches_all_four_services() -> None:
+    """``up --robot-config`` (twin7: other joints, frames, one grasp type, no head_camera) runs
+    every service on that robot: the bridge and IK on its joints, the gateway calibrated to
+    its frames and cycling its grasp types only, the preview drawing it."""
+    from astro_teleop.common.robot_model import load_robot
+
+    toml = Path(__file__).resolve().parent / "robots" / "twin7" / "twin7.toml"
+    twin7 = load_robot(toml)
+    port, web = free_port(), free_port()
+    proc = spawn(
+        [*CLI, "up", "--port", str(port), "--preview-port", str(web), "--robot-config", str(toml)]
+    )
+    grasp_types: set[str] = set()
+    try:
+        with observe(f"tcp/127.0.0.1:{port}") as obs:
+
+            def on_frame(rec) -> None:  # type: ignore[no-untyped-def]
+                grasp_types.update(g.grasp_type for g in rec.msg.operator.grasps)
+
+            obs.trackers.on_message = on_frame
+            assert obs.wait(lambda: all_services_alive(obs), 60.0), obs.alive
+            assert obs.wait(lambda: robot_moves(obs), 30.0), "scripted operator never moved it"
+            assert obs.wait(lambda: http_ok(f"http://127.0.0.1:{web}/"), 30.0)
+            # The scripted demo flicks the right hand's grasp type every 8 s: to the next of the
+            # robot's grasp types (twin7 has one; Astro's gateway would cycle to "pinch").
+            threading.Event().wait(12.0)
+            assert all_services_alive(obs), obs.alive
+            with obs.lock:
+                names = {tuple(s.names) for s in obs.states}
+            preview = obs.preview.latest()
+    finally:
+        _, out = interrupt_and_wait(proc, timeout_s=10.0)
+    assert names == {tuple(twin7.joint_names)}
+    assert preview is not None and preview.msg.names == twin7.joint_names
+    assert grasp_types == {"power"}, grasp_types
+    assert proc.returncode == 0, out[-3000:]
+    assert "Traceback" not in out and " ERROR " not in out, out[-3000:]

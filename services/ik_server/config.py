@@ -13,7 +13,8 @@ class IkServerConfig(ServiceBase):
     """IK server settings.
 
     Attributes:
-        robot_config: robot config TOML (empty: the built-in Astro config).
+        robot_config: robot TOML path or built-in robot name ("": the built-in robot named
+            ``[network] robot_id``, else Astro).
         rate_hz: control rate: one IK step and one joint command per period [Hz] (250..1000).
         preview_rate_hz: rate of ``ik/preview`` messages [Hz].
         diagnostics_rate_hz: rate of ``ik/diagnostics`` messages [Hz].

@@ -32,14 +32,14 @@ def load_config(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
-    from astro_teleop.common.robot_model import builtin_robot_config, load_robot
+    from astro_teleop.common.robot_model import load_robot, resolve_robot_config
     from astro_teleop.common.runtime import setup_logging, shutdown_event
     from astro_teleop.common.zenoh_session import open_session
     from astro_teleop.services.ik_server.server import IkServer
 
     setup_logging(args.log_level)
     config = load_config(args)
-    robot = load_robot(config.robot_config or builtin_robot_config("astro"))
+    robot = load_robot(resolve_robot_config(config.robot_config, config.network.robot_id))
     server = IkServer(config, robot)
     with shutdown_event() as stop, open_session(config.zenoh) as session:
         server.run(session, stop)

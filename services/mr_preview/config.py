@@ -25,10 +25,6 @@ EnvironmentMap = Literal[
 ]
 
 
-def _default_tracker_frames() -> dict[str, str]:
-    return {"head": "head", "left": "left_palm", "right": "right_palm", "waist": "torso_link"}
-
-
 @dataclass
 class PreviewConfig(ServiceBase):
     """Preview settings.
@@ -36,7 +32,9 @@ class PreviewConfig(ServiceBase):
     Attributes:
         host: address the viser web server binds to (``0.0.0.0`` to serve the LAN).
         port: viser web server port.
-        robot_config: robot config TOML (empty: the built-in Astro config).
+        robot_config: robot TOML path or built-in robot name ("": the built-in robot named
+            ``[network] robot_id``, else Astro). The virtual trackers start at its tracker
+            frames and the first-person camera rides on its ``teleop.first_person_frame``.
         render_rate_hz: scene updates pushed to the browsers at most this often [Hz] (1..60).
         near_contact_m: collision pairs of the IK preview closer than this are highlighted [m].
         ghost_opacity: opacity of the IK-solution ghost, 0 (invisible) .. 1 (opaque) [1].
@@ -50,9 +48,8 @@ class PreviewConfig(ServiceBase):
         diagnostics_rate_hz: rate of ``preview/diagnostics`` messages [Hz].
         status_rate_hz: refresh rate of the status panel [Hz].
         stale_after_ms: a measured state or preview older than this is marked stale [ms].
-        tracker_frames: robot frame each virtual tracker starts at, by tracker name
-            (``head``, ``left``, ``right``, ``waist``).
-        first_person_frame: robot frame the first-person camera rides on (x forward, z up).
+        tracker_frames: removed: derived from the robot TOML's tasks (a ConfigError says so).
+        first_person_frame: removed: the robot TOML's ``teleop.first_person_frame``.
         environment_map: image-based lighting of the page (``none``: plain lights; much faster
             first frame on software WebGL, ~6 s less on SwiftShader).
     """
@@ -72,8 +69,8 @@ class PreviewConfig(ServiceBase):
     diagnostics_rate_hz: float = 2.0
     status_rate_hz: float = 4.0
     stale_after_ms: float = 500.0
-    tracker_frames: dict[str, str] = field(default_factory=_default_tracker_frames)
-    first_person_frame: str = "head_camera"
+    tracker_frames: dict[str, str] | None = None
+    first_person_frame: str | None = None
     environment_map: EnvironmentMap = "warehouse"
 
     def __post_init__(self) -> None:
@@ -100,12 +97,15 @@ class PreviewConfig(ServiceBase):
             raise ConfigError("sphere_subdivisions", "must be within 0..3")
         if not 3 <= self.cylinder_sections <= 64:
             raise ConfigError("cylinder_sections", "must be within 3..64")
-        unknown = sorted(set(self.tracker_frames) - set(TRACKER_NAMES))
-        if unknown:
+        if self.tracker_frames is not None:
             raise ConfigError(
-                f"tracker_frames.{unknown[0]}",
-                f"unknown tracker; valid trackers: {', '.join(TRACKER_NAMES)}",
+                "tracker_frames",
+                "removed: each virtual tracker starts at its frame in the robot TOML (the frame "
+                "of the first task it drives, tasks.<name>.tracker; see docs/ik.md); delete it",
             )
-        missing = [t for t in TRACKER_NAMES if t not in self.tracker_frames]
-        if missing:
-            raise ConfigError(f"tracker_frames.{missing[0]}", "required tracker frame is missing")
+        if self.first_person_frame is not None:
+            raise ConfigError(
+                "first_person_frame",
+                "moved to the robot TOML: [teleop] first_person_frame (see docs/ik.md); "
+                "delete it here",
+            )

@@ -53,20 +53,24 @@ class MrPreview:
     def __init__(self, config: PreviewConfig, robot: PreviewRobot | None = None) -> None:
         self.cfg = config
         self.keys = config.network.keys()
-        self.robot = robot if robot is not None else load_preview_robot(config.robot_config)
+        self.robot = (
+            robot
+            if robot is not None
+            else load_preview_robot(config.robot_config, config.network.robot_id)
+        )
         self.builder = SceneBuilder(
             robot=self.robot,
             visual=ShapeLayer(self.robot.model, self.robot.visual_model),
             collision=ShapeLayer(self.robot.model, self.robot.collision_model),
             near_contact_m=config.near_contact_m,
-            eye_frame=config.first_person_frame,
+            eye_frame=self.robot.first_person_frame,
         )
-        for name, frame in config.tracker_frames.items():
+        for name, frame in self.tracker_frames.items():
             if not self.robot.model.existFrame(frame):
                 raise ValueError(f"tracker_frames.{name}: robot has no frame {frame!r}")
-        if not self.robot.model.existFrame(config.first_person_frame):
+        if not self.robot.model.existFrame(self.robot.first_person_frame):
             raise ValueError(
-                f"first_person_frame: robot has no frame {config.first_person_frame!r}"
+                f"first_person_frame: robot has no frame {self.robot.first_person_frame!r}"
             )
         self.drops = DropCounter()
         self.latency = LatencyStats(window=500)
@@ -107,6 +111,11 @@ class MrPreview:
         return on_message
 
     @property
+    def tracker_frames(self) -> dict[str, str]:
+        """Tracker name -> the robot frame its virtual tracker starts at."""
+        return self.robot.tracker_frames
+
+    @property
     def url(self) -> str:
         return f"http://{self.cfg.host}:{self.cfg.port}"
 
@@ -115,7 +124,7 @@ class MrPreview:
         with self._scene_lock:
             return {
                 name: se3_to_wxyz(self.builder.solid.frame_pose(frame))
-                for name, frame in self.cfg.tracker_frames.items()
+                for name, frame in self.tracker_frames.items()
             }
 
     def run(self, stop: threading.Event) -> None:

@@ -41,7 +41,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-TRACKERS = ("head", "left", "right", "waist")
+from astro_teleop.common.messages import TRACKER_NAMES
+
+TRACKERS = TRACKER_NAMES
 HANDS = ("left", "right")
 FORMAT = "astro_teleop.episodes"
 VERSION = 1

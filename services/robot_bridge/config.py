@@ -33,7 +33,8 @@ class BridgeConfig(ServiceBase):
     """The robot bridge service.
 
     Attributes:
-        robot_config: robot config TOML path (empty: the builtin Astro config).
+        robot_config: robot TOML path or built-in robot name ("": the built-in robot named
+            ``[network] robot_id``, else Astro).
         rate_hz: control loop and ``joint_state`` publication rate [Hz].
         watchdog_timeout_ms: no valid joint command for this long -> brake to a hold [ms].
         max_command_age_ms: commands older than this at arrival are rejected as stale [ms].

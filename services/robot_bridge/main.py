@@ -44,7 +44,7 @@ def bridge_overrides(args: argparse.Namespace) -> dict[str, Any]:
 def run(args: argparse.Namespace) -> int:
     """Serve until SIGINT/SIGTERM. Exit codes: 0 stopped, 2 bad config, 3 driver unavailable."""
     from astro_teleop.common.config import ConfigError, load_toml
-    from astro_teleop.common.robot_model import builtin_robot_config, load_robot
+    from astro_teleop.common.robot_model import load_robot, resolve_robot_config
     from astro_teleop.common.runtime import setup_logging, shutdown_event
     from astro_teleop.services.robot_bridge.bridge import SWITCH_INTERVAL_S, RobotBridge
     from astro_teleop.services.robot_bridge.config import BridgeConfig
@@ -54,7 +54,7 @@ def run(args: argparse.Namespace) -> int:
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     try:
         config = load_toml(BridgeConfig, args.config, bridge_overrides(args))
-        robot = load_robot(config.robot_config or builtin_robot_config("astro"))
+        robot = load_robot(resolve_robot_config(config.robot_config, config.network.robot_id))
         bridge = RobotBridge(config, robot)
     except ConfigError as exc:
         log.error("bad configuration: %s", exc)

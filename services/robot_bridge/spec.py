@@ -1,12 +1,19 @@
 """What the bridge needs to know about the robot: joint names, limits and grasp types.
 
-The bridge does no kinematics, so it keeps only this small, immutable description, built from
-a loaded robot model (:func:`astro_teleop.common.robot_model.load_robot`) plus the bridge's
-acceleration limit. Tests may also build one by hand for a small made-up robot.
+The bridge does no kinematics, so it keeps only this small, immutable view of a loaded robot
+model (:func:`astro_teleop.common.robot_model.load_robot`). Tests may also build one by hand
+for a small made-up robot.
+
+Active and hardware joints: ``joint_names`` are the active joints (those of ``joint_state``
+and ``joint_command``); ``hardware_joint_names`` are the robot's full joint vector, the active
+joints and the locked ones (``joints.locked`` of the robot TOML), which the driver holds at
+``locked_positions``. :meth:`RobotSpec.to_hardware` and :meth:`RobotSpec.from_hardware` map
+between the two.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -24,6 +31,10 @@ class RobotSpec:
         a_max: acceleration limits (symmetric) [rad/s^2].
         q_neutral: rest configuration, within limits [rad].
         grasp_types: valid ``GraspIntent.grasp_type`` values; the first is the default.
+        hardware_joint_names: the robot's full joint vector (active and locked joints, in the
+            robot's order); empty: the active joints alone.
+        locked_positions: locked joint -> the position the driver holds it at [rad]; every
+            hardware joint that is not active must have one.
     """
 
     joint_names: tuple[str, ...]
@@ -33,7 +44,13 @@ class RobotSpec:
     a_max: np.ndarray
     q_neutral: np.ndarray
     grasp_types: tuple[str, ...] = ("power",)
+    hardware_joint_names: tuple[str, ...] = ()
+    locked_positions: Mapping[str, float] = field(default_factory=dict)
     index: dict[str, int] = field(init=False, repr=False, compare=False)
+    hardware_index: np.ndarray = field(init=False, repr=False, compare=False)
+    """Position of each active joint in the hardware vector."""
+    hardware_locked: np.ndarray = field(init=False, repr=False, compare=False)
+    """The hardware vector with every active joint at 0 and every locked one at its position."""
 
     def __post_init__(self) -> None:
         n = len(self.joint_names)
@@ -62,11 +79,56 @@ class RobotSpec:
             raise ValueError("a robot needs at least one grasp type")
         object.__setattr__(self, "q_neutral", np.clip(self.q_neutral, self.q_lower, self.q_upper))
         object.__setattr__(self, "index", {j: i for i, j in enumerate(self.joint_names)})
+        hardware = tuple(self.hardware_joint_names) or tuple(self.joint_names)
+        object.__setattr__(self, "hardware_joint_names", hardware)
+        missing = [j for j in self.joint_names if j not in hardware]
+        if missing or len(set(hardware)) != len(hardware):
+            raise ValueError(
+                f"hardware_joint_names {list(hardware)} must hold each active "
+                f"joint once (missing: {missing})"
+            )
+        hw_index = {j: i for i, j in enumerate(hardware)}
+        unheld = [j for j in hardware if j not in self.index and j not in self.locked_positions]
+        if unheld:
+            raise ValueError(f"locked joints {unheld} have no locked position")
+        locked = np.array(
+            [0.0 if j in self.index else float(self.locked_positions[j]) for j in hardware]
+        )
+        for name, arr in (
+            ("hardware_index", np.array([hw_index[j] for j in self.joint_names], dtype=np.intp)),
+            ("hardware_locked", locked),
+        ):
+            arr.setflags(write=False)
+            object.__setattr__(self, name, arr)
+        object.__setattr__(
+            self,
+            "locked_positions",
+            {j: float(self.locked_positions[j]) for j in hardware if j not in self.index},
+        )
 
     @property
     def n(self) -> int:
         """Number of actuated joints."""
         return len(self.joint_names)
+
+    @property
+    def n_hardware(self) -> int:
+        """Number of joints of the robot's full joint vector (active and locked)."""
+        return len(self.hardware_joint_names)
+
+    def to_hardware(self, values: np.ndarray, locked_value: float | None = None) -> np.ndarray:
+        """Active-joint ``values`` (``q`` [rad], or velocities, limits...) as the hardware vector:
+        each locked joint at its locked position, or at ``locked_value`` when given (0 for a
+        velocity)."""
+        out = self.hardware_locked.copy()
+        if locked_value is not None:
+            out[:] = locked_value
+        out[self.hardware_index] = values
+        return out
+
+    def from_hardware(self, values: np.ndarray) -> np.ndarray:
+        """The active joints' entries of a hardware vector (``joint_state`` order)."""
+        return np.asarray(values, dtype=float)[self.hardware_index]
 
     @classmethod
     def from_robot_model(cls, robot: Any, accel_limit_rad_s2: float | None = None) -> RobotSpec:
@@ -74,7 +136,8 @@ class RobotSpec:
 
         Args:
             robot: a loaded robot model (``joint_names``, ``q_lower``, ``q_upper``, ``v_max``,
-                ``a_max``, ``q_neutral`` and ``config.grasp_types``).
+                ``a_max``, ``q_neutral``, ``hardware_joint_names``, ``locked_positions`` and
+                ``config.grasp_types``).
             accel_limit_rad_s2: acceleration limit of every joint instead of the robot
                 config's ``acceleration_limit_rad_s2`` [rad/s^2] (tests).
         """
@@ -93,4 +156,6 @@ class RobotSpec:
             a_max=a_max,
             q_neutral=np.asarray(robot.q_neutral, dtype=float),
             grasp_types=grasp_types,
+            hardware_joint_names=tuple(getattr(robot, "hardware_joint_names", ()) or ()),
+            locked_positions=dict(getattr(robot, "locked_positions", {}) or {}),
         )

@@ -47,7 +47,7 @@ from pathlib import Path
 import numpy as np
 
 from astro_teleop.common.config import ConfigError, from_mapping, to_mapping
-from astro_teleop.common.messages import Pose, now_ns
+from astro_teleop.common.messages import TRACKER_NAMES, Pose, now_ns
 from astro_teleop.services.tracker_gateway.robot_neutral import RobotNeutral
 from astro_teleop.services.tracker_gateway.sources.base import RawTrackerSample
 from astro_teleop.services.tracker_gateway.transforms import (
@@ -60,7 +60,7 @@ from astro_teleop.services.tracker_gateway.transforms import (
 
 FORMAT = "astro-teleop-calibration"
 VERSION = 1
-TRACKERS = ("head", "left", "right", "waist")
+TRACKERS = TRACKER_NAMES
 _SCALE_RANGE = (0.2, 5.0)
 _MIN_DENOMINATOR_M = 0.10
 

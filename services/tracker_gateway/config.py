@@ -70,16 +70,27 @@ class CalibrationConfig:
     """Reload the stored calibration at start (the frames say ``calibrated`` at once)."""
     save: bool = True
     """Store every new calibration."""
-    robot_config: str = "astro"
-    """Robot TOML path or built-in robot name: its neutral task-frame poses are the targets."""
-    base_height_m: float = 0.70
-    """Height of the robot base frame above the operator's floor, for the height scale [m]."""
     use_robot_model: bool = True
-    """FK of the robot model (needs Pinocchio); False = the built-in Astro numbers."""
+    """FK of the robot model (needs Pinocchio); False = the built-in Astro numbers (Astro
+    only)."""
+    robot_config: str | None = None
+    """Removed: the robot is the top-level ``robot_config`` (a ConfigError names it)."""
+    base_height_m: float | None = None
+    """Removed: the robot TOML's ``teleop.base_height_m`` (a ConfigError names it)."""
 
     def __post_init__(self) -> None:
-        if not 0.0 <= self.base_height_m <= 3.0:
-            raise ConfigError("base_height_m", f"must be in [0, 3], got {self.base_height_m}")
+        if self.robot_config is not None:
+            raise ConfigError(
+                "robot_config",
+                "moved: set the top-level robot_config (next to [network] robot_id), the one "
+                "robot key of every service; delete calibration.robot_config",
+            )
+        if self.base_height_m is not None:
+            raise ConfigError(
+                "base_height_m",
+                "moved to the robot TOML: [teleop] base_height_m (see docs/ik.md); delete "
+                "calibration.base_height_m",
+            )
 
 
 @dataclass
@@ -99,37 +110,34 @@ class ScalingConfig:
 
 
 @dataclass
-class BoxConfig:
-    """An axis-aligned box in the robot base frame [m]."""
-
-    min_m: list[float]
-    max_m: list[float]
-
-    def __post_init__(self) -> None:
-        if len(self.min_m) != 3 or len(self.max_m) != 3:
-            raise ConfigError("min_m", "min_m and max_m need 3 values (x, y, z)")
-        for i, (lo, hi) in enumerate(zip(self.min_m, self.max_m, strict=True)):
-            if lo > hi:
-                raise ConfigError(f"max_m[{i}]", f"{hi} is below min_m[{i}] = {lo}")
-
-
-@dataclass
 class WorkspaceConfig:
-    """Limits on the hand positions the operator can command (clamped into each box)."""
+    """Whether the hand targets are clamped into the robot's workspace boxes (the robot TOML's
+    ``[teleop.workspace]``)."""
 
     enabled: bool = True
-    left: BoxConfig = field(
-        default_factory=lambda: BoxConfig(min_m=[-0.10, -0.25, 0.05], max_m=[0.70, 0.75, 1.30])
-    )
-    right: BoxConfig = field(
-        default_factory=lambda: BoxConfig(min_m=[-0.10, -0.75, 0.05], max_m=[0.70, 0.25, 1.30])
-    )
+    left: Any = None
+    """Removed: the robot TOML's ``teleop.workspace.left`` (a ConfigError names it)."""
+    right: Any = None
+    """Removed: the robot TOML's ``teleop.workspace.right`` (a ConfigError names it)."""
+
+    def __post_init__(self) -> None:
+        for side in ("left", "right"):
+            if getattr(self, side) is not None:
+                raise ConfigError(
+                    side,
+                    f"moved to the robot TOML: [teleop.workspace] {side} = {{min_m, max_m}} "
+                    f"(see docs/ik.md); delete workspace.{side}",
+                )
 
 
 @dataclass
 class GatewayConfig(ServiceBase):
     """The tracker gateway."""
 
+    robot_config: str = ""
+    """Robot TOML path or built-in robot name; "" = the built-in robot named
+    ``[network] robot_id`` (else Astro). Its tracker frames, neutral posture, grasp types,
+    base height and workspace boxes are what the operator is mapped onto."""
     source: SourceConfig = field(default_factory=SourceConfig)
     input: InputConfig = field(default_factory=InputConfig)
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)

@@ -68,11 +68,20 @@ OPERATOR_FEEDBACK_HZ = 10.0
 
 
 def robot_neutral_for(config: GatewayConfig) -> RobotNeutral:
-    """The robot's neutral poses: FK of the robot model, or the built-in Astro numbers."""
-    cal = config.calibration
-    if cal.use_robot_model:
-        return load_robot_neutral(cal.robot_config, cal.base_height_m)
-    return astro_fallback(cal.base_height_m)
+    """The robot's neutral poses: FK of the robot model, or the built-in Astro numbers.
+
+    Raises:
+        ConfigError: ``calibration.use_robot_model = false`` for a robot other than Astro.
+    """
+    if config.calibration.use_robot_model:
+        return load_robot_neutral(config.robot_config, robot_id=config.network.robot_id)
+    if config.robot_config not in ("", "astro"):
+        raise ConfigError(
+            "calibration.use_robot_model",
+            f"false uses Astro's built-in numbers, but robot_config is {config.robot_config!r};"
+            " set it to true (needs Pinocchio)",
+        )
+    return astro_fallback()
 
 
 def default_mapping(robot: RobotNeutral) -> Calibration:
@@ -110,7 +119,7 @@ class TrackerGateway:
             )
         grasp_types = config.input.grasp_types or self.robot.grasp_types
         self.logic = OperatorLogic(grasp_types, config.input.selected_sets)
-        self.mapper = PoseMapper(config.scaling, config.workspace)
+        self.mapper = PoseMapper(config.scaling, config.workspace, self.robot.workspace)
         self._input_mappers: dict[str, InputMapper] = {}
         self.calibration_path = (
             Path(config.calibration.file).expanduser()

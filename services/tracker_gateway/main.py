@@ -33,7 +33,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--layout", help="controller layout of layouts.toml (default: as reported)")
     g.add_argument("--seed", type=int, help="scripted source: motion seed")
     g.add_argument("--calibration-file", metavar="JSON", help="where calibrations are stored")
-    g.add_argument("--robot-config", metavar="TOML", help="robot config (default: built-in astro)")
+    g.add_argument(
+        "--robot-config",
+        metavar="TOML",
+        help="robot config TOML or built-in robot name (default: the built-in robot named "
+        "--robot-id, else astro)",
+    )
 
 
 def overrides_from(args: argparse.Namespace) -> dict[str, Any]:
@@ -56,7 +61,7 @@ def overrides_from(args: argparse.Namespace) -> dict[str, Any]:
     if args.calibration_file:
         calibration["file"] = args.calibration_file
     if args.robot_config:
-        calibration["robot_config"] = args.robot_config
+        out["robot_config"] = args.robot_config
     if calibration:
         out["calibration"] = calibration
     return out

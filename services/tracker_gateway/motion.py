@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 
 from astro_teleop.common.messages import Pose, TrackerPose
@@ -19,15 +21,25 @@ class PoseMapper:
 
     ``clamped`` counts the hand targets moved into their workspace box, ``invalid`` the
     non-finite poses dropped.
+
+    Args:
+        scaling: motion scale per joint set.
+        workspace: the gateway's ``[workspace]`` (``enabled``).
+        boxes: tracker -> (min, max) corners [m] of its box in the base frame: the robot
+            TOML's ``teleop.workspace`` (``RobotNeutral.workspace``).
     """
 
-    def __init__(self, scaling: ScalingConfig, workspace: WorkspaceConfig) -> None:
+    def __init__(
+        self,
+        scaling: ScalingConfig,
+        workspace: WorkspaceConfig,
+        boxes: Mapping[str, tuple[np.ndarray, np.ndarray]] | None = None,
+    ) -> None:
         self.scale = {t: float(getattr(scaling, s)) for t, s in TRACKER_JOINT_SET.items()}
         self.boxes: dict[str, tuple[np.ndarray, np.ndarray]] = {}
         if workspace.enabled:
-            for side in ("left", "right"):
-                box = getattr(workspace, side)
-                self.boxes[side] = (np.asarray(box.min_m, float), np.asarray(box.max_m, float))
+            for side, (lo, hi) in (boxes or {}).items():
+                self.boxes[side] = (np.asarray(lo, float), np.asarray(hi, float))
         self.clamped = 0
         self.invalid = 0
 

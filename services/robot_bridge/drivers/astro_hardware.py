@@ -9,9 +9,12 @@ hardware, so wiring the SDK in means implementing the five methods here:
 - ``connect``: open the SDK session to ``address`` within ``connect_timeout_ms``, check the
   robot reports the joint names of the robot config, switch to position (or impedance) mode.
 - ``read_state``: the latest measured joint positions/velocities and hand states, mapped to
-  the robot config's joint order, stamped with the SDK's sensing time on the wall clock.
+  the robot config's active joints (``spec.from_hardware`` of the vector in
+  ``spec.hardware_joint_names`` order), stamped with the SDK's sensing time on the wall clock.
 - ``send_command``: stream the setpoint (position + velocity feed-forward, already rate
-  limited by the bridge); must not block the bridge's loop.
+  limited by the bridge) as the full hardware vector: ``spec.to_hardware(q)`` holds the
+  locked joints at their locked positions, ``spec.to_hardware(qd, locked_value=0.0)``; must
+  not block the bridge's loop.
 - ``hold``: the controller's own hold/brake mode (decelerate and hold position).
 - ``disconnect``: hold, then release the SDK session.
 """

@@ -1,7 +1,13 @@
 """The one interface every robot driver implements (simulated Astro, Astro hardware, ...).
 
 A driver moves the robot's actuated joints to position setpoints and reports the measured
-state. The bridge owns safety (validation, watchdog, rate limiting): a driver receives
+state. Setpoints and states are in the order of the *active* joints (``RobotSpec.joint_names``,
+the joints of ``joint_command`` and ``joint_state``); a robot whose config locks joints
+(``joints.locked``) has more joints than that: the driver maps every setpoint onto the full
+hardware vector with ``spec.to_hardware`` (locked joints at ``spec.locked_positions``, velocity
+0) and every measured hardware state back with ``spec.from_hardware``.
+
+The bridge owns safety (validation, watchdog, rate limiting): a driver receives
 setpoints that are already within position, velocity and acceleration limits, and it must
 additionally bring the robot to rest and hold on :meth:`RobotDriver.hold`.
 
@@ -39,7 +45,7 @@ class DriverState:
     """Measured robot state.
 
     Attributes:
-        q: joint positions [rad], robot (``RobotSpec.joint_names``) order.
+        q: joint positions [rad], active-joint (``RobotSpec.joint_names``) order.
         qd: joint velocities [rad/s].
         grasps: measured state of each hand.
         stamp_ns: when it was sensed [ns since the UNIX epoch].
@@ -56,7 +62,7 @@ class DriverCommand:
     """One setpoint for the driver.
 
     Attributes:
-        q: position setpoint [rad], robot order, within limits.
+        q: position setpoint [rad], active-joint order, within limits.
         qd: velocity of the setpoint trajectory [rad/s], within limits.
         grasps: grasp targets per hand; None keeps the current grasp targets.
         stamp_ns: the time the setpoint is for, the bridge's tick time [ns since the UNIX

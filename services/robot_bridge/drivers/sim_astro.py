@@ -17,6 +17,11 @@ Model, per joint, integrated over the real elapsed time between calls (sub-steps
   Its impulse response is non-negative with unit area, so it does not overshoot: a setpoint
   within limits, velocity and acceleration bounds gives a motion within the same bounds, with
   a lag of ``2 / w`` for ramps (~13 ms at 25 Hz).
+- **Locked joints**: the simulation runs on the robot's full joint vector
+  (``RobotSpec.hardware_joint_names``), as hardware would: commands are mapped onto it with
+  :meth:`RobotSpec.to_hardware` (locked joints at their locked positions, with zero velocity
+  and zero-width limits, so they never move) and the state is mapped back to the active joints
+  with :meth:`RobotSpec.from_hardware`.
 - **Hands**: closure moves towards the commanded closure at ``closure_rate_per_s``; a new grasp
   type is taken only once the hand is open (closure <= ``grasp_open_threshold``): the hand
   opens first, switches, then closes to the new target.
@@ -122,7 +127,10 @@ class SimAstro(RobotDriver):
                     key, f"{value} outside [{spec.q_lower[i]}, {spec.q_upper[i]}] rad"
                 )
             q0[i] = value
-        self._q0 = q0
+        self._q0 = spec.to_hardware(q0)
+        self._q_lower = spec.to_hardware(spec.q_lower)
+        self._q_upper = spec.to_hardware(spec.q_upper)
+        self._v_max = spec.to_hardware(spec.v_max, locked_value=0.0)
         self._lock = threading.Lock()
         self._connected = False
         self._w = 2.0 * math.pi * config.servo_bandwidth_hz
@@ -137,10 +145,10 @@ class SimAstro(RobotDriver):
         # one offset, so a state's stamp is exactly the time it was integrated to.
         self._wall_offset_ns = time.time_ns() - time.monotonic_ns()
         self._q = self._q0.copy()
-        self._qd = np.zeros(self.spec.n)
+        self._qd = np.zeros(self.spec.n_hardware)
         self._t_ns = time.monotonic_ns()
         self._pending: deque[tuple[_Setpoint, list[GraspIntent] | None]] = deque()
-        self._active = _Setpoint(self._t_ns, self._q.copy(), np.zeros(self.spec.n))
+        self._active = _Setpoint(self._t_ns, self._q.copy(), np.zeros(self.spec.n_hardware))
         default = self.spec.grasp_types[0]
         self._grasps = {s: GraspState(side=s, grasp_type=default, closure=0.0) for s in SIDES}
         self._grasp_targets = {s: GraspIntent(side=s, grasp_type=default) for s in SIDES}
@@ -162,8 +170,8 @@ class SimAstro(RobotDriver):
             t = time.monotonic_ns()
             self._advance(t)
             return DriverState(
-                q=self._q.copy(),
-                qd=self._qd.copy(),
+                q=self.spec.from_hardware(self._q),
+                qd=self.spec.from_hardware(self._qd),
                 grasps=[GraspState(g.side, g.grasp_type, g.closure) for g in self._grasps.values()],
                 stamp_ns=t + self._wall_offset_ns,
             )
@@ -193,7 +201,10 @@ class SimAstro(RobotDriver):
                 start = max(self._t_ns, effective - span)
                 self._active = _Setpoint(start, self._setpoint_at(start), self._active.qd.copy())
             grasps = None if command.grasps is None else list(command.grasps)
-            self._pending.append((_Setpoint(effective, q.copy(), qd.copy()), grasps))
+            setpoint = _Setpoint(
+                effective, self.spec.to_hardware(q), self.spec.to_hardware(qd, locked_value=0.0)
+            )
+            self._pending.append((setpoint, grasps))
 
     def hold(self) -> None:
         with self._lock:
@@ -202,7 +213,7 @@ class SimAstro(RobotDriver):
             t = time.monotonic_ns()
             self._advance(t)
             self._pending.clear()
-            self._active = _Setpoint(t, self._q.copy(), np.zeros(self.spec.n))
+            self._active = _Setpoint(t, self._q.copy(), np.zeros(self.spec.n_hardware))
             for side, g in self._grasps.items():
                 self._grasp_targets[side] = GraspIntent(side, g.grasp_type, g.closure)
 
@@ -210,6 +221,11 @@ class SimAstro(RobotDriver):
         self.hold()
         with self._lock:
             self._connected = False
+
+    def hardware_positions(self) -> np.ndarray:
+        """Simulated positions of the full joint vector (``spec.hardware_joint_names``) [rad]."""
+        with self._lock:
+            return self._q.copy()
 
     def status(self) -> dict[str, float]:
         with self._lock:
@@ -241,7 +257,7 @@ class SimAstro(RobotDriver):
         else:
             dt = min((t_ns - sp.effective_ns) * 1e-9, self._extrapolation_s)
             x = sp.q + sp.qd * max(dt, 0.0)
-        return np.minimum(np.maximum(x, self.spec.q_lower), self.spec.q_upper)
+        return np.minimum(np.maximum(x, self._q_lower), self._q_upper)
 
     def _advance(self, t_ns: int) -> None:
         gap = t_ns - self._t_ns
@@ -249,7 +265,8 @@ class SimAstro(RobotDriver):
             return
         n = min(MAX_SUBSTEPS, -(-gap // self._substep_ns))
         h_ns = gap / n
-        s, w = self.spec, self._w
+        w = self._w
+        q_lower, q_upper, v_max = self._q_lower, self._q_upper, self._v_max
         a_mot = self.config.motor_accel_limit_rad_s2
         for k in range(1, n + 1):
             t = self._t_ns + round(k * h_ns)
@@ -257,11 +274,11 @@ class SimAstro(RobotDriver):
             x = self._setpoint_at(t)
             h = h_ns * 1e-9
             a = np.minimum(np.maximum(w * w * (x - self._q) - 2.0 * w * self._qd, -a_mot), a_mot)
-            qd = np.minimum(np.maximum(self._qd + a * h, -s.v_max), s.v_max)
+            qd = np.minimum(np.maximum(self._qd + a * h, -v_max), v_max)
             q = self._q + qd * h
-            at_stop = (q < s.q_lower) | (q > s.q_upper)
+            at_stop = (q < q_lower) | (q > q_upper)
             if at_stop.any():
-                q = np.minimum(np.maximum(q, s.q_lower), s.q_upper)
+                q = np.minimum(np.maximum(q, q_lower), q_upper)
                 qd = np.where(at_stop, 0.0, qd)
             self._q, self._qd = q, qd
             self._step_grasps(h)
