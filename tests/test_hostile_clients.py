@@ -42,6 +42,10 @@ from astro_teleop.common.runtime import Inbox
 from astro_teleop.common.zenoh_session import open_session
 
 ATTACK_S = 1.0  # [s] each attack lasts this long
+LIMITED_COUNTED = 50
+"""Of an attack's 250 messages on a key with an ingress rate limit (trackers, grasp_command),
+at least this many reach the service and are counted: on a loaded machine Zenoh batches the
+attacker's puts, and the limit lets one per batch through (95 of 250 seen at load 11)."""
 MOVED_RAD = 1e-3  # more than this on any joint is "the robot moved"
 
 
@@ -336,7 +340,7 @@ def test_a_second_operator_is_refused_by_the_ik(stack: Stack) -> None:
         )
     )
     assert moved < MOVED_RAD, f"a second tracker publisher moved the robot by {moved:.3f} rad"
-    assert stack.fresh_diag("ik").counters["dropped_not_holder"] - before > 100
+    assert stack.fresh_diag("ik").counters["dropped_not_holder"] - before > LIMITED_COUNTED
 
 
 def test_a_tracker_sequence_jump_does_not_lock_the_operator_out(stack: Stack) -> None:
@@ -347,7 +351,7 @@ def test_a_tracker_sequence_jump_does_not_lock_the_operator_out(stack: Stack) ->
     )
     assert moved < MOVED_RAD
     d = stack.fresh_diag("ik")
-    assert d.counters["dropped_seq_jump"] - before > 100
+    assert d.counters["dropped_seq_jump"] - before > LIMITED_COUNTED
     assert d.counters.get("dropped_out_of_order", 0) < 10, "the operator's own frames were refused"
 
 
@@ -383,7 +387,7 @@ def test_a_grasp_command_from_another_source_is_refused(stack: Stack) -> None:
     )
     closures = [g.closure for s in stack.robot_states()[-200:] for g in s.grasps]
     assert max(closures) < 0.01, "an outside client closed the hands"
-    assert stack.fresh_diag("bridge").counters["grasp_not_commander"] - before > 100
+    assert stack.fresh_diag("bridge").counters["grasp_not_commander"] - before > LIMITED_COUNTED
 
 
 def _operator_attack(st: Stack, mutate, reason: str) -> None:  # type: ignore[no-untyped-def]
@@ -404,7 +408,9 @@ def _operator_attack(st: Stack, mutate, reason: str) -> None:  # type: ignore[no
     assert moved < MOVED_RAD, f"the robot moved by {moved:.3f} rad"
     after = st.fresh_diag("ik").counters
     key = f"rejected_{reason}"
-    assert after.get(key, 0) - before.get(key, 0) > 100, f"{key} not counted: {before} {after}"
+    assert after.get(key, 0) - before.get(key, 0) > LIMITED_COUNTED, (
+        f"{key} not counted: {before} {after}"
+    )
     assert after.get("dropped_out_of_order", 0) - before.get("dropped_out_of_order", 0) < 10
 
 
