@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 from astro_teleop.common.config import ConfigError, require_positive
+from astro_teleop.common.realtime import RealtimeConfig
 from astro_teleop.common.runtime import ServiceBase
 
 
@@ -35,6 +36,8 @@ class IkServerConfig(ServiceBase):
             rejected as nonsense (a calibrated operator stands within reach) [m].
         clutch_groups: operator joint set -> the robot tasks it engages (task names of the robot
             config). Empty: derived from the robot config's ``[tasks.*].group``.
+        realtime: what the control loop asks of Linux (``[realtime]``: CPU affinity,
+            SCHED_FIFO, gc.freeze; :mod:`astro_teleop.common.realtime`).
     """
 
     robot_config: str = ""
@@ -49,6 +52,7 @@ class IkServerConfig(ServiceBase):
     clock_tolerance_ms: float = 50.0
     max_tracker_distance_m: float = 5.0
     clutch_groups: dict[str, list[str]] = field(default_factory=dict)
+    realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
 
     def __post_init__(self) -> None:
         if not 1.0 <= self.rate_hz <= 2000.0:

@@ -37,6 +37,7 @@ from astro_teleop.common.messages import (
     now_ns,
 )
 from astro_teleop.common.node import Output, ServiceNode
+from astro_teleop.common.realtime import apply_realtime
 from astro_teleop.common.robot_model import RobotModel
 from astro_teleop.common.runtime import (
     Inbox,
@@ -101,6 +102,8 @@ class IkServerCounters:
     reanchors: int = 0
     restarts: int = 0
     holds: int = 0
+    deadline_misses: int = 0
+    """Control periods the loop missed altogether (a step or a stall longer than a period)."""
 
 
 class IkServer:
@@ -142,6 +145,8 @@ class IkServer:
         self._last_tick_ns: int | None = None
         self.latency = LatencyStats()
         self.counters = IkServerCounters()
+        self.realtime: dict[str, str] = {}
+        """What each real-time measure did when the loop started (:func:`apply_realtime`)."""
         self.q_cmd: np.ndarray | None = None
         self._tracking = False
         self._last_tracker_seq = -1
@@ -241,12 +246,15 @@ class IkServer:
             self.config.rate_hz,
             self.keys.root,
         )
+        self.realtime = apply_realtime(self.config.realtime, "IK loop")
         loop = RateLoop(self.config.rate_hz, stop)
         next_prev = next_grasp = 0.0
         last_grasps: list[GraspIntent] | None = None
         while not stop.is_set():
             # A new tracker frame is acted on when it arrives, not at the next fixed tick.
-            loop.tick(wake=self.trackers.event, min_gap_s=STEP_MIN_GAP_PERIODS * self.dt_s)
+            self.counters.deadline_misses += loop.tick(
+                wake=self.trackers.event, min_gap_s=STEP_MIN_GAP_PERIODS * self.dt_s
+            )
             dt_s = min(max(loop.last_dt_s, STEP_MIN_GAP_PERIODS * self.dt_s), self.dt_s)
             t_start = now_ns()
             self.trackers.event.clear()  # before reading: a frame arriving now wakes the next
@@ -417,6 +425,7 @@ class IkServer:
             "reanchors": c.reanchors,
             "restarts": c.restarts,
             "hold_steps": c.holds,
+            "deadline_misses": c.deadline_misses,
             "dropped_total": self.drops.total,
         }
         counters.update(self.drops.counters())
