@@ -34,6 +34,7 @@ import os
 import random
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from dataclasses import dataclass, field
@@ -53,7 +54,9 @@ from astro_teleop.common.messages import (
     JointState,
     TrackerFrame,
 )
+from astro_teleop.common.pki import role_files
 from astro_teleop.common.runtime import Inbox
+from astro_teleop.common.tls import ZenohTls
 from astro_teleop.common.zenoh_session import ZenohConfig, open_session
 
 CLOCK_TICKS_HZ = os.sysconf("SC_CLK_TCK")
@@ -93,22 +96,38 @@ def garbage(key: str, n: int, rng: random.Random) -> list[bytes]:
     return out
 
 
-def flooder_config(endpoint: str) -> zenoh.Config:
+def flooder_config(endpoint: str, certs: str = "") -> zenoh.Config:
+    """An outside peer; with ``certs`` (a secure stack) a client presenting the ``preview``
+    certificate: a certified but compromised process, since one without a certificate cannot
+    even connect."""
     conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
     conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
-    conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
     conf.insert_json5("scouting/multicast/enabled", "false")
+    if not certs:
+        conf.insert_json5("mode", '"peer"')
+        conf.insert_json5("listen/endpoints", '["tcp/127.0.0.1:0"]')
+        return conf
+    files = role_files(Path(certs), "preview")
+    tls = {
+        "root_ca_certificate": str(files.ca),
+        "enable_mtls": True,
+        "connect_certificate": str(files.cert),
+        "connect_private_key": str(files.key),
+    }
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("transport/link/tls", json.dumps(tls))
     return conf
 
 
-def run_flooder(endpoint: str, keys: list[str], rate_hz: float, seconds: float) -> int:
+def run_flooder(
+    endpoint: str, keys: list[str], rate_hz: float, seconds: float, certs: str = ""
+) -> int:
     """Put ``rate_hz`` garbage messages per second in total, round robin over ``keys``, in
     batches every 5 ms (sleeping to absolute deadlines); print the achieved rate."""
     rng = random.Random(1)
     payloads = {k: garbage(k, 3000, rng) for k in keys}
     per_batch = max(1, round(rate_hz * BATCH_PERIOD_S))
-    with zenoh.open(flooder_config(endpoint)) as s:
+    with zenoh.open(flooder_config(endpoint, certs)) as s:
         pubs = [(s.declare_publisher(k), payloads[k]) for k in keys]
         tick = threading.Event()
         tick.wait(1.0)  # let it link to every peer
@@ -318,7 +337,9 @@ def print_side_by_side(quiet: Figures, flood: Figures, rate: str) -> None:
         print(f"{'CPU ' + name:42s} {qs:>{w}s} {fs:>{w}s}")
 
 
-def start_flooder(endpoint: str, seconds: float, total_hz: float) -> subprocess.Popen[str]:
+def start_flooder(
+    endpoint: str, seconds: float, total_hz: float, certs: str = ""
+) -> subprocess.Popen[str]:
     """The flooder process, once it floods (linked to every peer)."""
     cmd = [
         sys.executable,
@@ -329,6 +350,7 @@ def start_flooder(endpoint: str, seconds: float, total_hz: float) -> subprocess.
         str(seconds),
         "--rate-hz",
         str(total_hz),
+        *(["--flooder-certs", certs] if certs else []),
     ]
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, text=True)
     line = proc.stdout.readline() if proc.stdout else ""
@@ -352,22 +374,36 @@ def main() -> int:
         help="run a service at this niceness (every thread), e.g. preview=10",
     )
     add_zenoh_override_argument(parser)
+    parser.add_argument(
+        "--secure",
+        action="store_true",
+        help="the stack over mutual TLS with access control (up --secure); the flooder then "
+        "presents the preview's certificate",
+    )
     parser.add_argument("--flooder", metavar="ENDPOINT", help=argparse.SUPPRESS)
+    parser.add_argument("--flooder-certs", default="", help=argparse.SUPPRESS)
     args = parser.parse_args()
     keys = robot_keys(Keys())
     total_hz = args.rate_hz * (len(keys) if args.per_key else 1)
     if args.flooder:
-        return run_flooder(args.flooder, keys, total_hz, args.seconds)
+        return run_flooder(args.flooder, keys, total_hz, args.seconds, args.flooder_certs)
 
     obs = Observed()
     drops = DropCounter()
     quiet, flood = Figures(), Figures()
     reports: list[str] = []
-    with running_stack(zenoh_overrides=args.zenoh) as stack:
+    certs_tmp = tempfile.TemporaryDirectory(prefix="astro-teleop-certs-")
+    certs = Path(certs_tmp.name) / "certs" if args.secure else None
+    with certs_tmp, running_stack(zenoh_overrides=args.zenoh, certs_dir=certs) as stack:
         for item in args.nice:
             name, _, value = item.partition("=")
             renice(stack.pids[name], int(value))
-        cfg = ZenohConfig(mode="peer", connect=[stack.endpoint], listen=["tcp/127.0.0.1:0"])
+        if certs is not None:  # the observer reads as the recorder role may
+            files = role_files(certs, "recorder")
+            tls = ZenohTls(str(files.ca), str(files.cert), str(files.key))
+            cfg = ZenohConfig(mode="client", connect=[stack.endpoint], tls=tls)
+        else:
+            cfg = ZenohConfig(mode="peer", connect=[stack.endpoint], listen=["tcp/127.0.0.1:0"])
         with open_session(cfg) as own:
             k = stack.keys
             inboxes = [
@@ -384,7 +420,9 @@ def main() -> int:
             tick.wait(args.warmup_s)
             for _ in range(args.rounds):
                 quiet.add(obs, measure(stack.pids, args.seconds))
-                flooder = start_flooder(stack.endpoint, args.seconds + 1.0, total_hz)
+                flooder = start_flooder(
+                    stack.endpoint, args.seconds + 1.0, total_hz, str(certs or "")
+                )
                 tick.wait(0.5)  # the flood reaches a steady state
                 span = measure({**stack.pids, "flooder": flooder.pid}, args.seconds)
                 reports.append(flooder.communicate(timeout=30)[0].strip())
@@ -400,9 +438,12 @@ def main() -> int:
         f"(interleaved), {os.cpu_count()} cores"
         + (f"; [zenoh] {', '.join(args.zenoh)}" if args.zenoh else "")
         + (f"; nice {', '.join(args.nice)}" if args.nice else "")
+        + ("; --secure (mTLS + access control)" if args.secure else "")
     )
     print(
-        f"flood: {rate} over {len(keys)} keys from an outside peer; flooder: "
+        f"flood: {rate} over {len(keys)} keys from "
+        + ("a client with the preview's certificate" if args.secure else "an outside peer")
+        + "; flooder: "
         + "; ".join(r.removeprefix("sent ") for r in reports)
     )
     print_side_by_side(quiet, flood, rate)

@@ -129,12 +129,17 @@ def add_zenoh_override_argument(parser: argparse.ArgumentParser) -> None:
 
 @contextmanager
 def running_stack(
-    startup_timeout_s: float = 120.0, zenoh_overrides: list[str] | None = None
+    startup_timeout_s: float = 120.0,
+    zenoh_overrides: list[str] | None = None,
+    certs_dir: Path | None = None,
 ) -> Iterator[Stack]:
     """``astro-teleop up`` on free loopback ports, until every service said it is up;
-    ``zenoh_overrides`` (TOML ``key = value`` lines) go to every process's ``[zenoh]``."""
+    ``zenoh_overrides`` (TOML ``key = value`` lines) go to every process's ``[zenoh]``;
+    ``certs_dir``: ``up --secure`` with the certificates there (endpoint ``tls/``)."""
     tmp = tempfile.TemporaryDirectory(prefix="astro-teleop-bench-")
     extra = write_zenoh_overrides(Path(tmp.name), zenoh_overrides) if zenoh_overrides else []
+    if certs_dir is not None:
+        extra += ["--secure", "--certs-dir", str(certs_dir)]
     port = free_port()
     cmd = [
         *CLI,
@@ -156,7 +161,8 @@ def running_stack(
         start_new_session=True,
         preexec_fn=die_with_parent,
     )
-    stack = Stack(endpoint=f"tcp/127.0.0.1:{port}", up=up)
+    scheme = "tls" if certs_dir is not None else "tcp"
+    stack = Stack(endpoint=f"{scheme}/127.0.0.1:{port}", up=up)
     ready = threading.Event()
 
     def read_stdout() -> None:
