@@ -197,3 +197,133 @@ def test_yaw_of_fixture_headset_is_plus_90_deg() -> None:
     )
     assert yaw_of(sample.poses["head"].orientation_xyzw) == pytest.approx(math.pi / 2)
     assert yaw_of(sample.poses["waist"].orientation_xyzw) == pytest.approx(math.pi / 2)
+
+
+# --------------------------------------------------------------------------- Monado recording
+
+RECORDING = json.loads((FIXTURES / "openxr" / "monado_recording.json").read_text())
+TOUCH = "/interaction_profiles/oculus/touch_controller"
+INDEX = "/interaction_profiles/valve/index_controller"
+
+
+def xr_to_zup(p: list[float], q: list[float]) -> tuple[list[float], list[float]]:
+    """docs/webxr.md's change of basis written out (x_zup = -z, y_zup = -x, z_zup = y)."""
+    return [-p[2], -p[0], p[1]], [-q[2], -q[0], q[1], q[3]]
+
+
+def expected_inputs(layout: str, side: str, sent: dict) -> tuple[dict, dict]:
+    """Buttons and axes a layout names for what was set on Monado's Index controllers."""
+    g = sent.get
+    pressed = {k: g(k, 0.0) >= 0.6 for k in ("squeeze_value", "trigger_value", "trackpad_force")}
+    stick, pad = g("thumbstick", [0.0, 0.0]), g("trackpad", [0.0, 0.0])
+    if layout == "index":
+        buttons = {
+            "trigger": g("trigger_click", False),
+            "grip": pressed["squeeze_value"],
+            "thumbstick": g("thumbstick_click", False),
+            "touchpad": pressed["trackpad_force"],
+            "a": g("a_click", False),
+            "b": g("b_click", False),
+        }
+        axes = {"touchpad_x": pad[0], "touchpad_y": pad[1]}
+    else:  # Touch, as Monado emulates it on an Index controller: a/b of the left are x/y
+        face = ("x", "y") if side == "left" else ("a", "b")
+        buttons = {
+            "trigger": pressed["trigger_value"],
+            "grip": pressed["squeeze_value"],
+            "thumbstick": g("thumbstick_click", False),
+            face[0]: g("a_click", False),
+            face[1]: g("b_click", False),
+            "thumbrest": False,  # an Index controller has no thumb rest
+        }
+        axes = {}
+    axes |= {
+        "trigger": g("trigger_value", 0.0),
+        "grip": g("squeeze_value", 0.0),
+        "thumbstick_x": stick[0],
+        "thumbstick_y": stick[1],
+    }
+    return buttons, axes
+
+
+def test_the_recording_comes_from_monado() -> None:
+    assert "Monado 25" in RECORDING["runtime"] and "headless" in RECORDING["runtime"]
+    profiles = {h["profile"] for c in RECORDING["cases"] for h in c["snapshot"]["hands"].values()}
+    assert profiles == {TOUCH, INDEX}
+
+
+@pytest.mark.parametrize("case", RECORDING["cases"], ids=lambda c: c["name"])
+def test_monado_recording_converts_to_what_was_set(case: dict) -> None:
+    """Recorded from Monado by ./teleop openxr-test; expected values from what the test set on
+    its remote driver (not from this code's output)."""
+    sample = sample_from_snapshot(
+        snapshot_of(case["snapshot"]), 1, DEFAULT_PROFILES, "quest_touch", {}, AnalogPress()
+    )
+    sent = case["sent"]
+    assert set(sample.poses) == {"head", "left", "right"}  # no waist: Monado 25 has no tracker
+    for name in ("head", "left", "right"):
+        p, q = xr_to_zup(sent[name]["p"], sent[name]["q"])
+        np.testing.assert_allclose(sample.poses[name].position_m, p, atol=1e-6)
+        got = sample.poses[name].orientation_xyzw
+        assert abs(abs(float(np.dot(got, q))) - 1.0) < 1e-6, (name, case["why"])
+    for side in ("left", "right"):
+        ctrl = sample.controllers[side]
+        buttons, axes = expected_inputs(ctrl.layout, side, sent[side]["inputs"])
+        assert ctrl.layout == ("quest_touch" if "touch" in case["name"] else "index")
+        assert ctrl.buttons == buttons, (side, case["why"])
+        assert ctrl.axes == pytest.approx(axes, abs=1e-6), (side, case["why"])
+
+
+@pytest.mark.parametrize("profile", [INDEX, TOUCH], ids=["index", "touch"])
+def test_the_runtime_bound_every_suggested_input(profile: str) -> None:
+    """Monado reported every action bound for a profile as active on the right hands, and
+    nothing else: the binding paths of BINDINGS exist (a wrong path is refused or inactive)."""
+    cases = [c for c in RECORDING["cases"] if c["snapshot"]["hands"]["left"]["profile"] == profile]
+    assert cases
+    for side in ("left", "right"):
+        want = set()
+        for action, specs in BINDINGS[profile].items():
+            for spec in specs:
+                only, _, _ = spec.rpartition(":")
+                if action != "grip_pose" and only in ("", side):
+                    want.add(action)
+        for case in cases:
+            h = case["snapshot"]["hands"][side]
+            assert set(h["bools"]) | set(h["floats"]) | set(h["vec2"]) == want, (side, profile)
+
+
+def test_hand_written_snapshots_agree_with_the_runtime_on_active_actions() -> None:
+    """A hand-only action (Touch x/y left, a/b right) is inactive, hence absent, on the other
+    hand, as Monado reports it; the hand-written cases follow that."""
+    recorded = {
+        (c["snapshot"]["hands"][s]["profile"], s): set(c["snapshot"]["hands"][s]["bools"])
+        for c in RECORDING["cases"]
+        for s in ("left", "right")
+    }
+    for case in SNAPSHOTS:
+        for side, h in case["snapshot"]["hands"].items():
+            if (h["profile"], side) in recorded:
+                assert set(h["bools"]) == recorded[(h["profile"], side)], (case["name"], side)
+
+
+def test_graphics_choice_follows_the_runtime_extensions() -> None:
+    from astro_teleop.services.tracker_gateway.sources.openxr import choose_graphics
+
+    monado = {"XR_MND_headless", "XR_KHR_convert_timespec_time", "XR_KHR_opengl_enable"}
+    assert choose_graphics("auto", monado) == "headless"
+    assert choose_graphics("opengl", monado) == "opengl"
+    assert choose_graphics("auto", {"XR_KHR_opengl_enable"}) == "opengl"  # SteamVR
+    with pytest.raises(TrackerSourceError, match="lacks XR_MND_headless"):
+        choose_graphics("headless", {"XR_KHR_opengl_enable"})
+    with pytest.raises(TrackerSourceError, match="lacks XR_KHR_opengl_enable"):
+        choose_graphics("auto", {"XR_KHR_vulkan_enable2"})
+
+
+def test_openxr_test_script_parses_and_is_wired() -> None:
+    import subprocess
+
+    root = Path(__file__).parents[1]
+    for script in ("ci/openxr_test.sh", "ci/openxr/in_container.sh"):
+        subprocess.run(["bash", "-n", str(root / script)], check=True)
+    assert "openxr-test)" in (root / "teleop").read_text()
+    assert "./teleop openxr-test" in (root / ".ci" / "run").read_text()

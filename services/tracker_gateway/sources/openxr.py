@@ -3,11 +3,22 @@
 Tracks the headset, both controllers (Touch, Index, Vive wand bindings) and a Vive tracker on
 the waist (``XR_HTCX_vive_tracker_interaction``, role ``/user/vive_tracker_htcx/role/waist``),
 and delivers the same :class:`RawTrackerSample` as every source. The per-frame conversion is
-the pure :func:`openxr_mapping.sample_from_snapshot` (unit-tested with fixtures); this module
-only talks to the runtime: instance, session (OpenGL binding on a hidden GLFW window, as
-OpenXR requires a graphics binding; nothing is rendered, frames are submitted empty), action
-set and suggested bindings, and one frame loop thread that syncs actions and locates spaces at
-each frame's predicted display time.
+the pure :func:`openxr_mapping.sample_from_snapshot` (unit-tested with fixtures, recorded from
+Monado); this module only talks to the runtime: instance, session, action set and suggested
+bindings, and one frame loop thread that syncs actions and locates spaces at each frame's
+predicted display time.
+
+Graphics: nothing is rendered, every frame is submitted with no layers. A runtime that offers
+``XR_MND_headless`` (Monado) gets a session with no graphics binding (``graphics = "auto"`` or
+``"headless"``: no display, no window, no GPU context in this process). Other runtimes
+(SteamVR) need a graphics binding: an OpenGL context on a hidden GLFW window
+(``XR_KHR_opengl_enable``), which needs a display.
+
+The runtime going away (``monado-service`` or SteamVR stopped or crashed: instance or session
+lost, IPC failures) is not fatal once the session has run: the source says so in
+:meth:`OpenXRSource.status` (``state``, ``running`` false, ``runtime_losses``) and in one
+warning, delivers no samples (the gateway's sample age grows, the IK holds), retries every
+``reconnect_interval_s`` and logs when the session runs again (``reconnects``).
 
 ``open()`` fails at once with a :class:`TrackerSourceError` saying what is missing:
 pyopenxr (``pip install astro-teleop[openxr]``) or an OpenXR runtime (install SteamVR or
@@ -24,6 +35,8 @@ import importlib
 import logging
 import os
 import threading
+import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import ModuleType
@@ -57,8 +70,11 @@ log = logging.getLogger("astro_teleop.tracker_gateway.openxr")
 
 HTCX_EXTENSION = "XR_HTCX_vive_tracker_interaction"
 OPENGL_EXTENSION = "XR_KHR_opengl_enable"
+HEADLESS_EXTENSION = "XR_MND_headless"
+TIMESPEC_EXTENSION = "XR_KHR_convert_timespec_time"
 INSTALL_PYOPENXR = "pyopenxr is not installed: pip install 'astro-teleop[openxr]'"
 SIDES: tuple[Side, Side] = ("left", "right")
+RUNNING_STATES = ("READY", "SYNCHRONIZED", "VISIBLE", "FOCUSED")
 
 
 @dataclass
@@ -68,6 +84,9 @@ class OpenXRConfig:
     Attributes:
         app_name: application name shown by the runtime.
         reference_space: ``stage`` (floor-level, the room setup's origin) or ``local``.
+        graphics: ``auto`` (headless when the runtime offers ``XR_MND_headless``, else
+            OpenGL), ``headless`` (fail without the extension) or ``opengl`` (a hidden GLFW
+            window: needs a display).
         waist_role: Vive tracker role used as the waist (``/user/vive_tracker_htcx/role/<r>``).
         require_waist: fail at open if the runtime lacks the Vive tracker extension.
         torso_yaw_source: without a tracked waist: ``hold`` (no waist pose) or
@@ -79,10 +98,14 @@ class OpenXRConfig:
         default_layout: layout for interaction profiles not in ``profile_layouts``.
         profile_layouts: OpenXR interaction profile path -> controller layout name.
         startup_timeout_s: ``open()`` fails if the session is not running by then [s].
+        reconnect_interval_s: after the runtime went away, retry this often [s].
+        headless_rate_hz: frame rate of a headless session [Hz] (it has no display timing:
+            ``xrWaitFrame`` does not pace it, poses are located at the current time).
     """
 
     app_name: str = "astro-teleop"
     reference_space: Literal["stage", "local"] = "stage"
+    graphics: Literal["auto", "headless", "opengl"] = "auto"
     waist_role: str = "waist"
     require_waist: bool = False
     torso_yaw_source: Literal["hold", "headset_yaw_filtered"] = "hold"
@@ -93,6 +116,8 @@ class OpenXRConfig:
     default_layout: str = "quest_touch"
     profile_layouts: dict[str, str] = field(default_factory=lambda: dict(DEFAULT_PROFILE_LAYOUTS))
     startup_timeout_s: float = 10.0
+    reconnect_interval_s: float = 1.0
+    headless_rate_hz: float = 90.0
 
     def __post_init__(self) -> None:
         valid = ", ".join(sorted(LAYOUT_BUTTONS))
@@ -105,6 +130,10 @@ class OpenXRConfig:
             raise ConfigError("analog_release", "need 0 <= analog_release < analog_press <= 1")
         if self.startup_timeout_s <= 0:
             raise ConfigError("startup_timeout_s", "must be > 0 [s]")
+        if self.reconnect_interval_s <= 0:
+            raise ConfigError("reconnect_interval_s", "must be > 0 [s]")
+        if not 1.0 <= self.headless_rate_hz <= 1000.0:
+            raise ConfigError("headless_rate_hz", "must be in 1..1000 [Hz]")
 
 
 def import_pyopenxr() -> ModuleType:
@@ -138,6 +167,34 @@ def probe_runtime(xr: ModuleType) -> set[str]:
     return names
 
 
+def choose_graphics(mode: str, extensions: set[str]) -> Literal["headless", "opengl"]:
+    """``headless`` or ``opengl`` for ``mode`` given the runtime's extensions, or a
+    TrackerSourceError saying which extension is missing."""
+    headless = [HEADLESS_EXTENSION, TIMESPEC_EXTENSION]
+    if mode == "auto":
+        mode = "headless" if all(e in extensions for e in headless) else "opengl"
+    needed = headless if mode == "headless" else [OPENGL_EXTENSION]
+    missing = [e for e in needed if e not in extensions]
+    if missing:
+        offered = sorted(e for e in extensions if e.endswith("_enable") or "headless" in e)
+        raise TrackerSourceError(
+            f"openxr: the runtime lacks {', '.join(missing)}, needed for graphics = {mode!r} "
+            f"(its graphics extensions: {', '.join(offered) or 'none'})"
+        )
+    return "headless" if mode == "headless" else "opengl"
+
+
+def describe_xr_error(exc: BaseException) -> str:
+    """An ``XrException`` in one line: ``InstanceLostError: The slink:XrInstance was lost...``."""
+    text = str(exc).strip().split(". ")[0].rstrip(".")  # pyopenxr: the spec's description
+    name = type(exc).__name__
+    return f"{name}: {text}" if text and text != name else name
+
+
+class RuntimeLostError(Exception):
+    """The runtime ended the session (``LOSS_PENDING``, ``EXITING``, instance loss pending)."""
+
+
 class OpenXRSource(TrackerSource):
     """Headset, controllers and a waist Vive tracker from an OpenXR runtime."""
 
@@ -153,18 +210,23 @@ class OpenXRSource(TrackerSource):
         self._previous: dict[str, ControllerInput] = {}
         self._yaw = HeadYawFilter(config.torso_yaw_time_constant_s, config.waist_below_head_m)
         self._extensions: set[str] = set()
+        self._graphics: Literal["headless", "opengl"] = "headless"
         self._profiles: dict[str, str] = {}
+        self._state = "closed"
+        self._session_state = ""
+        self._running = False
+        self._ever_ran = False
         self.frames = 0
+        self.runtime_losses = 0
+        self.reconnects = 0
+        self.last_loss = ""
 
     def open(self) -> None:
         if self._thread is not None:
             return
         xr = import_pyopenxr()
         self._extensions = probe_runtime(xr)
-        if OPENGL_EXTENSION not in self._extensions:
-            raise TrackerSourceError(
-                f"openxr: the runtime lacks {OPENGL_EXTENSION}, needed for a session"
-            )
+        self._graphics = choose_graphics(self.config.graphics, self._extensions)
         if HTCX_EXTENSION not in self._extensions:
             msg = f"openxr: the runtime lacks {HTCX_EXTENSION}: no waist tracker"
             if self.config.require_waist:
@@ -172,6 +234,9 @@ class OpenXRSource(TrackerSource):
             log.warning("%s; torso yaw: %s", msg, self.config.torso_yaw_source)
         self._stop.clear()
         self._ready.clear()
+        self._error = None
+        self._ever_ran = False
+        self._state = "starting"
         self._thread = threading.Thread(target=self._run, args=(xr,), name="openxr", daemon=True)
         self._thread.start()
         if not self._ready.wait(self.config.startup_timeout_s) or self._error is not None:
@@ -192,11 +257,19 @@ class OpenXRSource(TrackerSource):
             if self._thread.is_alive():
                 log.warning("OpenXR frame loop did not stop within 5 s")
         self._thread = None
+        self._running = False
+        self._state = "closed"
 
     def status(self) -> dict[str, Any]:
         return {
-            "running": self._ready.is_set() and not self._stop.is_set(),
+            "running": self._running and not self._stop.is_set(),
+            "state": self._state,
+            "session_state": self._session_state,
+            "graphics": self._graphics,
             "frames": self.frames,
+            "runtime_losses": self.runtime_losses,
+            "reconnects": self.reconnects,
+            "last_loss": self.last_loss,
             "waist_tracker": HTCX_EXTENSION in self._extensions,
             "profiles": dict(self._profiles),
             "error": str(self._error) if self._error else "",
@@ -205,47 +278,71 @@ class OpenXRSource(TrackerSource):
     # ------------------------------------------------------------------ runtime thread
 
     def _run(self, xr: ModuleType) -> None:
-        try:
-            self._frame_loop(xr)
-        except Exception as exc:  # reported through open() / status(), never silent
-            log.exception("OpenXR frame loop failed")
-            self._error = exc
-            self._ready.set()
-
-    def _frame_loop(self, xr: ModuleType) -> None:
-        from xr.utils.gl import ContextObject
-        from xr.utils.gl.glfw_util import GLFWOffscreenContextProvider
-
-        exts = [OPENGL_EXTENSION]
-        has_waist = HTCX_EXTENSION in self._extensions
-        if has_waist:
-            exts.append(HTCX_EXTENSION)
-        space_type = (
-            xr.ReferenceSpaceType.STAGE
-            if self.config.reference_space == "stage"
-            else xr.ReferenceSpaceType.LOCAL
-        )
-        with ContextObject(
-            context_provider=GLFWOffscreenContextProvider(),
-            instance_create_info=xr.InstanceCreateInfo(
-                application_info=xr.ApplicationInfo(
-                    application_name=self.config.app_name, engine_name="astro-teleop"
-                ),
-                enabled_extension_names=exts,
-            ),
-            reference_space_create_info=xr.ReferenceSpaceCreateInfo(
-                reference_space_type=space_type
-            ),
-        ) as ctx:
-            rig = _Rig(xr, ctx, has_waist, self.config.waist_role)
-            for frame_state in ctx.frame_loop():
+        lost_at = 0.0
+        while not self._stop.is_set():
+            try:
+                self._session_once(xr, lost_at)
                 if self._stop.is_set():
                     break
-                snap = rig.snapshot(frame_state.predicted_display_time)
+                raise RuntimeLostError("the session ended")
+            except Exception as exc:  # reported through open() / status(), never silent
+                if not self._ever_ran:
+                    log.exception("OpenXR session failed to start")
+                    self._error = exc
+                    self._state = f"failed: {exc}"
+                    self._ready.set()
+                    return
+                reason = describe_xr_error(exc)
+                if self._running or lost_at == 0.0:
+                    self.runtime_losses += 1
+                    self.last_loss = reason
+                    lost_at = time.monotonic()
+                    log.warning(
+                        "OpenXR runtime lost (%s): no tracker samples until it is back; "
+                        "retrying every %.1f s",
+                        reason,
+                        self.config.reconnect_interval_s,
+                    )
+                self._running = False
+                self._session_state = ""
+                self._state = (
+                    f"runtime lost ({reason}); reconnecting every "
+                    f"{self.config.reconnect_interval_s:g} s"
+                )
+                log.debug("OpenXR reconnect attempt failed: %s", reason)
+                self._stop.wait(self.config.reconnect_interval_s)
+        self._running = False
+
+    def _session_once(self, xr: ModuleType, lost_at: float) -> None:
+        """One instance + session, frames until it ends (returns) or fails (raises)."""
+        session = _Session(xr, self.config, self._extensions, self._graphics)
+        try:
+            for display_time in session.frames(self._stop):
+                self._session_state = session.state
+                snap = session.rig.snapshot(display_time)
                 self._profiles = {s: h.profile for s, h in snap.hands.items()}
                 self._publish(snap)
-                self._ready.set()
-            rig.destroy()
+                if not self._running:
+                    self._running = True
+                    self._state = "running"
+                    if self._ever_ran:
+                        self.reconnects += 1
+                        log.warning(
+                            "OpenXR session running again after %.1f s (reconnect %d)",
+                            time.monotonic() - lost_at,
+                            self.reconnects,
+                        )
+                    else:
+                        log.info(
+                            "OpenXR session running (%s graphics, %s space)",
+                            self._graphics,
+                            self.config.reference_space,
+                        )
+                    self._ever_ran = True
+                    self._ready.set()
+        finally:
+            self._session_state = session.state
+            session.destroy()
 
     def _publish(self, snap: OpenXRSnapshot) -> None:
         self._seq += 1
@@ -270,17 +367,217 @@ class OpenXRSource(TrackerSource):
         self._samples.put(sample)
 
 
-class _Rig:
-    """The action set, bindings and spaces of one session (runtime-side, not unit-testable
-    without a runtime; the conversion it feeds is)."""
+class _Session:
+    """One OpenXR instance and session: creation, the session state machine (begin on
+    ``READY``, end on ``STOPPING``, leave on ``EXITING``/``LOSS_PENDING``) and empty frames.
 
-    def __init__(self, xr: ModuleType, ctx: Any, has_waist: bool, waist_role: str) -> None:
+    Runtime-side; exercised against Monado by ``ci/openxr`` (``./teleop openxr-test``)."""
+
+    def __init__(
+        self,
+        xr: ModuleType,
+        config: OpenXRConfig,
+        extensions: set[str],
+        graphics: Literal["headless", "opengl"],
+    ) -> None:
+        self.xr = xr
+        self.state = "IDLE"
+        self.instance: Any = None
+        self.session: Any = None
+        self.space: Any = None
+        self.action_set: Any = None
+        self.rig: _Rig | None = None
+        self._gl: Any = None
+        self._running = False
+        self.headless = graphics == "headless"
+        self.headless_period_s = 1.0 / config.headless_rate_hz
+        self._to_xr_time: Any = None
+        exts = (
+            [HEADLESS_EXTENSION, TIMESPEC_EXTENSION]
+            if graphics == "headless"
+            else [OPENGL_EXTENSION]
+        )
+        has_waist = HTCX_EXTENSION in extensions
+        if has_waist:
+            exts.append(HTCX_EXTENSION)
+        try:
+            self.instance = xr.create_instance(
+                xr.InstanceCreateInfo(
+                    application_info=xr.ApplicationInfo(
+                        application_name=config.app_name, engine_name="astro-teleop"
+                    ),
+                    enabled_extension_names=exts,
+                )
+            )
+            system = xr.get_system(
+                self.instance, xr.SystemGetInfo(form_factor=xr.FormFactor.HEAD_MOUNTED_DISPLAY)
+            )
+            binding = None
+            if graphics == "headless":
+                self._to_xr_time = _timespec_converter(xr, self.instance)
+            else:
+                from xr.utils.gl import OpenGLGraphics
+                from xr.utils.gl.glfw_util import GLFWOffscreenContextProvider
+
+                self._gl = OpenGLGraphics(self.instance, system, GLFWOffscreenContextProvider())
+                binding = self._gl.graphics_binding.pointer
+            self.session = xr.create_session(
+                self.instance, xr.SessionCreateInfo(system_id=system, next=binding)
+            )
+            space_type = (
+                xr.ReferenceSpaceType.STAGE
+                if config.reference_space == "stage"
+                else xr.ReferenceSpaceType.LOCAL
+            )
+            self.space = xr.create_reference_space(
+                self.session, xr.ReferenceSpaceCreateInfo(reference_space_type=space_type)
+            )
+            self.action_set = xr.create_action_set(
+                self.instance,
+                xr.ActionSetCreateInfo(
+                    action_set_name="astro_teleop",
+                    localized_action_set_name="astro-teleop",
+                    priority=0,
+                ),
+            )
+            self.rig = _Rig(xr, self, has_waist, config.waist_role)
+            xr.attach_session_action_sets(
+                self.session,
+                xr.SessionActionSetsAttachInfo(
+                    count_action_sets=1, action_sets=ctypes.pointer(self.action_set)
+                ),
+            )
+        except BaseException:
+            self.destroy()
+            raise
+
+    def frames(self, stop: threading.Event) -> Iterator[int]:
+        """Yield each frame's predicted display time while the session runs; return when
+        ``stop`` is set, raise :class:`RuntimeLostError` when the runtime ends the session."""
+        xr = self.xr
+        while not stop.is_set():
+            self._poll_events()
+            if not (self._running and self.state in RUNNING_STATES):
+                stop.wait(0.05)  # xrWaitFrame is not allowed yet: throttle
+                continue
+            if self.headless:
+                # Monado's headless sessions have no frame timing: xrWaitFrame returns at once
+                # with a zero display time and xrBeginFrame then fails (XR_ERROR_CALL_ORDER_
+                # INVALID). Locate at "now" and pace the loop here instead.
+                t0 = time.monotonic()
+                yield self._to_xr_time(time.clock_gettime_ns(time.CLOCK_MONOTONIC))
+                stop.wait(max(0.0, self.headless_period_s - (time.monotonic() - t0)))
+                continue
+            frame_state = xr.wait_frame(self.session)
+            xr.begin_frame(self.session)
+            try:
+                yield frame_state.predicted_display_time
+            finally:
+                xr.end_frame(
+                    self.session,
+                    xr.FrameEndInfo(
+                        display_time=frame_state.predicted_display_time,
+                        environment_blend_mode=xr.EnvironmentBlendMode.OPAQUE,
+                        layer_count=0,
+                        layers=None,
+                    ),
+                )
+
+    def _poll_events(self) -> None:
+        xr = self.xr
+        while True:
+            try:
+                event = xr.poll_event(self.instance)
+            except xr.EventUnavailable:
+                return
+            kind = xr.StructureType(event.type)
+            if kind == xr.StructureType.EVENT_DATA_INSTANCE_LOSS_PENDING:
+                raise RuntimeLostError("instance loss pending")
+            if kind == xr.StructureType.EVENT_DATA_INTERACTION_PROFILE_CHANGED:
+                if self.rig is not None:
+                    self.rig.refresh_profiles()
+                continue
+            if kind != xr.StructureType.EVENT_DATA_SESSION_STATE_CHANGED:
+                continue
+            changed = ctypes.cast(
+                ctypes.byref(event), ctypes.POINTER(xr.EventDataSessionStateChanged)
+            ).contents
+            state = xr.SessionState(changed.state)
+            log.debug("OpenXR session state %s -> %s", self.state, state.name)
+            self.state = state.name
+            if state == xr.SessionState.READY:
+                xr.begin_session(
+                    self.session,
+                    xr.SessionBeginInfo(xr.ViewConfigurationType.PRIMARY_STEREO),
+                )
+                self._running = True
+            elif state == xr.SessionState.STOPPING:
+                self._running = False
+                xr.end_session(self.session)
+            elif state in (xr.SessionState.EXITING, xr.SessionState.LOSS_PENDING):
+                self._running = False
+                raise RuntimeLostError(f"session state {state.name}")
+
+    def destroy(self) -> None:
+        """Destroy what was created, newest first; after a lost runtime the calls may fail
+        (logged at debug level: the loss itself was already reported)."""
+        xr = self.xr
+        if self.rig is not None:
+            self.rig.destroy()
+            self.rig = None
+        for what, fn, handle in (
+            ("action set", xr.destroy_action_set, self.action_set),
+            ("space", xr.destroy_space, self.space),
+            ("session", xr.destroy_session, self.session),
+        ):
+            if handle is not None:
+                try:
+                    fn(handle)
+                except xr.exception.XrException as exc:
+                    log.debug("destroying the OpenXR %s failed: %s", what, exc)
+        self.action_set = self.space = self.session = None
+        if self._gl is not None:
+            self._gl.destroy()
+            self._gl = None
+        if self.instance is not None:
+            try:
+                xr.destroy_instance(self.instance)
+            except xr.exception.XrException as exc:
+                log.debug("destroying the OpenXR instance failed: %s", exc)
+            self.instance = None
+
+
+def _timespec_converter(xr: ModuleType, instance: Any) -> Any:
+    """``CLOCK_MONOTONIC`` [ns] -> ``XrTime`` through ``xrConvertTimespecTimeToTimeKHR``."""
+    from xr.platform.linux import PFN_xrConvertTimespecTimeToTimeKHR, timespec
+
+    fn = ctypes.cast(
+        xr.get_instance_proc_addr(instance, "xrConvertTimespecTimeToTimeKHR"),
+        PFN_xrConvertTimespecTimeToTimeKHR,
+    )
+
+    def convert(monotonic_ns: int) -> int:
+        ts = timespec(monotonic_ns // 1_000_000_000, monotonic_ns % 1_000_000_000)
+        out = xr.Time()
+        result = xr.exception.check_result(fn(instance, ctypes.byref(ts), ctypes.byref(out)))
+        if result.is_exception():
+            raise result
+        return int(out.value)
+
+    return convert
+
+
+class _Rig:
+    """The actions, bindings and spaces of one session (runtime-side: exercised against
+    Monado by ``ci/openxr``; the conversion it feeds is unit-tested)."""
+
+    def __init__(self, xr: ModuleType, ctx: _Session, has_waist: bool, waist_role: str) -> None:
         self.xr = xr
         self.ctx = ctx
         inst = ctx.instance
         self.hand_paths = {s: xr.string_to_path(inst, f"/user/hand/{s}") for s in SIDES}
         subpaths = (ctypes.c_uint64 * 2)(*[self.hand_paths[s] for s in SIDES])
-        aset = ctx.default_action_set
+        aset = ctx.action_set
         self.actions: dict[str, Any] = {}
         kinds = (
             [(n, xr.ActionType.BOOLEAN_INPUT) for n in BOOL_ACTIONS]
@@ -349,6 +646,13 @@ class _Rig:
             session, xr.ReferenceSpaceCreateInfo(reference_space_type=xr.ReferenceSpaceType.VIEW)
         )
         self.active = xr.ActiveActionSet(aset, 0)
+        self.profiles: dict[Side, str] = {s: "" for s in SIDES}
+        self._profiles_stale = True
+
+    def refresh_profiles(self) -> None:
+        """Read each hand's current interaction profile at the next snapshot (after an
+        ``INTERACTION_PROFILE_CHANGED`` event, and at the first one)."""
+        self._profiles_stale = True
 
     def _suggest(self, profile: str, bindings: list[Any]) -> None:
         xr = self.xr
@@ -383,10 +687,13 @@ class _Rig:
                 p, q = loc.pose.position, loc.pose.orientation
                 poses[name] = ([p.x, p.y, p.z], [q.x, q.y, q.z, q.w])
         sensed = now_ns()
+        if self._profiles_stale:
+            self._profiles_stale = False
+            self.profiles = {s: self._profile(self.hand_paths[s]) for s in SIDES}
         hands: dict[Side, HandState] = {}
         for side in SIDES:
             sub = self.hand_paths[side]
-            hand = HandState(profile=self._profile(sub))
+            hand = HandState(profile=self.profiles[side])
             for n in BOOL_ACTIONS:
                 st = xr.get_action_state_boolean(
                     session, xr.ActionStateGetInfo(self.actions[n], sub)
@@ -414,8 +721,11 @@ class _Rig:
         return xr.path_to_string(self.ctx.instance, state.interaction_profile)
 
     def destroy(self) -> None:
-        for space in self.spaces.values():
-            self.xr.destroy_space(space)
+        for name, space in self.spaces.items():
+            try:
+                self.xr.destroy_space(space)
+            except self.xr.exception.XrException as exc:
+                log.debug("destroying the OpenXR %s space failed: %s", name, exc)
         self.spaces.clear()
 
 
