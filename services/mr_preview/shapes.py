@@ -187,13 +187,22 @@ class ShapeLayer:
 
     @staticmethod
     def _as_mesh(g: pin.GeometryObject) -> tuple[np.ndarray, np.ndarray] | None:
+        """Vertices [m] and triangles of a mesh geometry: the mesh Pinocchio already loaded
+        (its loader applied ``meshScale``; any format assimp reads, COLLADA included), a
+        convex hull's own points, or else the file read again with trimesh."""
         scale = np.asarray(g.meshScale, dtype=float)
-        if g.meshPath:
+        geo = g.geometry
+        if isinstance(geo, coal.BVHModelBase) and geo.num_tris > 0:
+            faces = np.empty((geo.num_tris, 3), dtype=np.uint32)
+            for k in range(geo.num_tris):
+                tri = geo.tri_indices(k)
+                faces[k] = (tri[0], tri[1], tri[2])
+            return np.asarray(geo.vertices(), dtype=np.float32), faces
+        if g.meshPath and not isinstance(geo, coal.ConvexBase):
             mesh = trimesh.load_mesh(g.meshPath, force="mesh")
             return (np.asarray(mesh.vertices) * scale).astype(np.float32), np.asarray(
                 mesh.faces, np.uint32
             )
-        geo = g.geometry
         if isinstance(geo, coal.Convex):
             points = np.asarray(geo.points(), dtype=np.float32)
             faces = np.array(

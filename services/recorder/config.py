@@ -60,7 +60,8 @@ class RecorderConfig(ServiceBase):
         robot_config: robot config TOML attached to the file with its URDF (empty: the
             built-in config named like the robot id, else Astro's).
         calibration_file: the gateway's calibration file stored as metadata (empty: the
-            gateway's default, ``~/.astro-teleop/calibration-<robot>.json``, on this machine).
+            gateway's default, ``~/.astro-teleop/calibration-<robot>.json`` with ``<robot>``
+            the robot config's ``name``, on this machine).
         compression: chunk compression.
         chunk_size_kb: a chunk is written when it holds this much [kB, 1000 B].
         chunk_duration_ms: ... or when its first message is this old, so a killed recorder

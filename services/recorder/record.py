@@ -20,9 +20,12 @@ import threading
 import time
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from astro_teleop.common.runtime import add_common_arguments, common_overrides
+
+if TYPE_CHECKING:
+    from astro_teleop.services.recorder.config import RecorderConfig
 
 log = logging.getLogger("astro_teleop.recorder")
 SERVICE = "recorder"
@@ -86,6 +89,17 @@ def builtin_robot_toml(name: str) -> Path:
     robots = Path(astro_teleop.common.__file__).resolve().parent / "robots"
     path = robots / name / f"{name}.toml"
     return path if path.is_file() else robots / "astro" / "astro.toml"
+
+
+def calibration_file(config: RecorderConfig, robot_toml: Path) -> Path:
+    """The calibration file to store: ``calibration_file``, else the file the gateway writes
+    for this robot (named by the robot config's ``name``, not ``[network] robot_id``)."""
+    from astro_teleop.services.recorder.static_info import robot_name
+    from astro_teleop.services.tracker_gateway.calibration import default_calibration_path
+
+    if config.calibration_file:
+        return Path(config.calibration_file).expanduser()
+    return default_calibration_path(robot_name(robot_toml))
 
 
 def default_output(robot_id: str) -> Path:
@@ -225,10 +239,7 @@ def run(args: argparse.Namespace) -> int:
     robot_toml = (
         Path(config.robot_config) if config.robot_config else builtin_robot_toml(net.robot_id)
     )
-    if config.calibration_file:
-        calibration = Path(config.calibration_file).expanduser()
-    else:
-        calibration = Path.home() / ".astro-teleop" / f"calibration-{net.robot_id}.json"
+    calibration = calibration_file(config, robot_toml)
     static = build_static_info(
         keys.root, net.robot_id, f"{SERVICE}/{net.instance}", robot_toml, calibration
     )

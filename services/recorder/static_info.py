@@ -1,8 +1,10 @@
 """What makes a recording self-contained: the robot files, the calibration, the software.
 
 - Attachments: the robot config TOML (``robot/<name>.toml``) and its URDF
-  (``robot/<urdf path as the TOML gives it>``), byte for byte. Mesh files are not attached
-  (the built-in robots use primitive collision shapes).
+  (``robot/<urdf path as the TOML gives it>``, or ``robot/dist/<distribution>/<path>`` for a
+  ``dist://`` URDF), byte for byte. Mesh files are not attached (the built-in robots use
+  primitive collision shapes; a ``dist://`` robot's meshes are its installed distribution's,
+  whose name and version ``astro_teleop.robot`` lists as ``urdf_distribution``).
 - Metadata ``astro_teleop.recording``: key root, robot id, who recorded and when.
 - Metadata ``astro_teleop.software``: this package's version, git commit and a SHA-256 of its
   Python sources (all of them, and the IK's: ``services/ik_server`` and ``common``; a commit
@@ -10,7 +12,9 @@
   (pin, coal, piqp, numpy...), as installed where the recorder runs (run the recorder beside
   the IK to capture the IK's).
 - Metadata ``astro_teleop.calibration``: the gateway's calibration file as found on this
-  machine (``json``: its text), or ``status: none`` and where it was looked for.
+  machine (``json``: its text), or ``status: none`` and where it was looked for. By default
+  the recorder looks where the gateway writes it, ``calibration-<robot config name>.json``
+  (``tracker_gateway.calibration.default_calibration_path``).
 """
 
 from __future__ import annotations
@@ -101,13 +105,38 @@ def software_versions() -> dict[str, str]:
     return out
 
 
+def robot_name(config_path: Path) -> str:
+    """The ``name`` of a robot config TOML (what the gateway names its calibration file by)."""
+    return str(tomllib.loads(config_path.read_text()).get("name", ""))
+
+
 def robot_attachments(config_path: Path) -> tuple[list[Attachment], dict[str, str]]:
     """The robot config TOML and its URDF as attachments, and the ``astro_teleop.robot``
-    metadata naming them."""
+    metadata naming them.
+
+    The URDF is found as the robot loader finds it (``robot_model._resolve_path``): relative
+    to the TOML, or ``dist://<distribution>/<path>`` in an installed Python distribution. A
+    relative URDF is attached as ``robot/<path as the TOML gives it>`` (so the extracted
+    config loads unchanged); a ``dist://`` one as ``robot/dist/<distribution>/<path>``, a copy
+    of what was used (the extracted config still names the installed file).
+
+    Raises:
+        ConfigError: key ``urdf``, if the TOML names a distribution that is not installed.
+        OSError: if the TOML or the URDF cannot be read.
+    """
+    from astro_teleop.common.robot_model import _resolve_path  # pinocchio: only here
+
     text = config_path.read_bytes()
     data = tomllib.loads(text.decode())
-    urdf_rel = PurePosixPath(Path(str(data.get("urdf", ""))).as_posix())
-    urdf_path = (config_path.parent / urdf_rel).resolve()
+    urdf = str(data.get("urdf", ""))
+    urdf_path = _resolve_path(config_path.parent, Path(urdf), "urdf")
+    dist = ""
+    if urdf.startswith("dist:"):
+        urdf_rel = PurePosixPath("dist", urdf.removeprefix("dist:").lstrip("/"))
+        dist = urdf_rel.parts[1]
+        dist = f"{dist} {importlib.metadata.version(dist)}"
+    else:
+        urdf_rel = PurePosixPath(Path(urdf).as_posix())
     config_name = f"{ROBOT_ATTACHMENT_DIR}/{config_path.name}"
     urdf_name = f"{ROBOT_ATTACHMENT_DIR}/{urdf_rel}"
     t = now_ns()
@@ -120,7 +149,10 @@ def robot_attachments(config_path: Path) -> tuple[list[Attachment], dict[str, st
         "config_attachment": config_name,
         "urdf_attachment": urdf_name,
         "config_path": str(config_path),
+        "urdf_path": str(urdf_path),
     }
+    if dist:
+        meta["urdf_distribution"] = dist
     return attachments, meta
 
 

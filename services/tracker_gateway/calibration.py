@@ -217,7 +217,9 @@ def compute_calibration(
 
 
 def default_calibration_path(robot: str) -> Path:
-    """``~/.astro-teleop/calibration-<robot>.json``."""
+    """``~/.astro-teleop/calibration-<robot>.json``, ``robot`` the robot config's ``name``
+    (not ``[network] robot_id``): where the gateway stores its calibration and the recorder
+    looks for it (``recorder.record.calibration_file``)."""
     return Path.home() / ".astro-teleop" / f"calibration-{robot}.json"
 
 
