@@ -189,11 +189,35 @@ def run_teleop_ik(
     }
 
 
+def pink_step(  # type: ignore[no-untyped-def]
+    configuration, tasks: dict, posture, limits: list, barrier, base: pin.SE3, targets, dt_s
+) -> np.ndarray | None:
+    """One pink step at ``configuration``: each task's target (base frame, moved to pink's
+    world by ``base``), ``solve_ik`` with piqp, the posture task, the limits and the barrier;
+    None when pink finds no solution."""
+    import pink
+    from pink.exceptions import NoSolutionFound
+
+    for name, task in tasks.items():
+        task.set_target(base * targets[name])
+    try:
+        return pink.solve_ik(
+            configuration,
+            [*tasks.values(), posture],
+            dt_s,
+            solver="piqp",
+            limits=limits,
+            barriers=[barrier],
+            safety_break=False,
+        )
+    except NoSolutionFound:
+        return None
+
+
 def run_pink(robot: RobotModel, steps: int, dt_s: float, period_s: float) -> Run:
     """Closed-loop run of pink on the same problem, one step per ``next()``."""
     import pink
     from pink.barriers import SelfCollisionBarrier
-    from pink.exceptions import NoSolutionFound
     from pink.limits import ConfigurationLimit, VelocityLimit
     from pink.tasks import FrameTask, PostureTask
 
@@ -242,19 +266,8 @@ def run_pink(robot: RobotModel, steps: int, dt_s: float, period_s: float) -> Run
         targets = scripted_targets(start, k * dt_s, period_s)
         t0 = time.perf_counter()
         configuration.update(q)
-        for name, task in tasks.items():
-            task.set_target(base * targets[name])
-        try:
-            velocity = pink.solve_ik(
-                configuration,
-                [*tasks.values(), posture],
-                dt_s,
-                solver="piqp",
-                limits=limits,
-                barriers=[barrier],
-                safety_break=False,
-            )
-        except NoSolutionFound:
+        velocity = pink_step(configuration, tasks, posture, limits, barrier, base, targets, dt_s)
+        if velocity is None:
             velocity = np.zeros(model.nv)  # same policy as TeleopIk: hold, count
             failures += 1
         q = pin.integrate(model, q, velocity * dt_s)

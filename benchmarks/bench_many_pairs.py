@@ -36,6 +36,7 @@ from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
+from bench_ik_vs_pink import pink_step
 
 from astro_teleop.common.robot_model import RobotModel, builtin_robot_config, load_robot
 from astro_teleop.services.ik_server.ik import TeleopIk
@@ -103,7 +104,6 @@ def run_pink(robot: RobotModel, steps: int, dt_s: float, period_s: float) -> Run
     """Closed-loop pink run on the same problem and pairs."""
     import pink
     from pink.barriers import SelfCollisionBarrier
-    from pink.exceptions import NoSolutionFound
     from pink.limits import ConfigurationLimit, VelocityLimit
     from pink.tasks import FrameTask, PostureTask
 
@@ -138,19 +138,10 @@ def run_pink(robot: RobotModel, steps: int, dt_s: float, period_s: float) -> Run
         targets = scripted_targets(start, hands, k * dt_s, period_s)
         t0 = time.perf_counter()
         configuration.update(q)
-        for name, task in tasks.items():
-            task.set_target(robot.base_placement * targets[name])
-        try:
-            velocity = pink.solve_ik(
-                configuration,
-                [*tasks.values(), posture],
-                dt_s,
-                solver="piqp",
-                limits=limits,
-                barriers=[barrier],
-                safety_break=False,
-            )
-        except NoSolutionFound:
+        velocity = pink_step(
+            configuration, tasks, posture, limits, barrier, robot.base_placement, targets, dt_s
+        )
+        if velocity is None:
             velocity = np.zeros(model.nv)
             failures += 1
         q = pin.integrate(model, q, velocity * dt_s)

@@ -1,6 +1,6 @@
 # Shared by ci/compose_test.sh and ci/openxr_test.sh (sourced): a Docker engine on this machine.
 #
-# The caller defines say, skip and die, and the variables logs (its log folder), cache (the CI
+# The caller defines say, skip, die, step and done_step, and the variables logs (its log folder), cache (the CI
 # cache: the private engine's data-root), run (the private engine's socket and exec-root) and
 # dockerd_pid (empty; set when a private engine is started). stop_private_engine undoes
 # start_private_engine: call it from the caller's EXIT trap.
@@ -91,4 +91,20 @@ stop_private_engine() {  # the dockerd start_private_engine started, and what it
   unmount_under "$cache/docker"
   rm -rf "$run"
   dockerd_pid=""
+}
+
+lock_ci_cache() {  # one container test at a time: they share the engine and its data-root
+  mkdir -p "$cache"
+  exec 9>"$cache/lock"
+  flock -w 900 9 || die "another CI step (compose-test, openxr-test) holds $cache/lock"
+}
+
+ensure_engine() {  # the engine DOCKER_HOST (or the default socket) reaches, else a private one
+  step "engine"
+  if engine_reachable; then
+    done_step "using the engine at ${DOCKER_HOST:-the default socket}: $(docker version -f '{{.Server.Version}}')"
+  else
+    start_private_engine
+    done_step "private dockerd $(docker version -f '{{.Server.Version}}') (pid $dockerd_pid), data in $cache/docker"
+  fi
 }

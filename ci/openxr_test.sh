@@ -45,7 +45,7 @@ skip() { say "SKIP: $*"; keep_logs=1; exit 0; }
 step() { step_t=$(date +%s.%N); say "$*"; }
 done_step() { say "  ... $* ($(elapsed "$step_t") s)"; }
 # unmount_under, stop_pid, debian_mirror, apt_install, engine_reachable,
-# start_private_engine, stop_private_engine
+# start_private_engine, stop_private_engine, lock_ci_cache, ensure_engine
 # shellcheck source=ci/docker_engine.sh
 source "$here/ci/docker_engine.sh"
 
@@ -125,17 +125,8 @@ print(*p["dependencies"], *p["optional-dependencies"]["openxr"], sep="\n")' \
 }
 
 # --- run -------------------------------------------------------------------------------------
-mkdir -p "$cache"
-exec 9>"$cache/lock"
-flock -w 900 9 || die "another CI step (compose-test, openxr-test) holds $cache/lock"
-
-step "engine"
-if engine_reachable; then
-  done_step "using the engine at ${DOCKER_HOST:-the default socket}: $(docker version -f '{{.Server.Version}}')"
-else
-  start_private_engine
-  done_step "private dockerd $(docker version -f '{{.Server.Version}}') (pid $dockerd_pid), data in $cache/docker"
-fi
+lock_ci_cache
+ensure_engine
 
 image="astro-teleop-openxr:$(image_key)"
 step "image $image"
