@@ -180,6 +180,11 @@ class OperatorState:
         grasps: one intent per hand.
         hand_lock: hold the current relative pose between the hands (two-handed pick-up).
         calibrated: the tracker poses are calibrated into the robot frame.
+        episode: number of the learning episode the operator marked as in progress, 0 while
+            none is (the ``episode`` action toggles it; the gateway numbers episodes 1, 2, ...
+            per run). A change of value is an episode boundary: ``N -> 0`` ends episode N,
+            ``0 -> N`` starts it, ``N -> M`` ends N and starts M (a frame in between lost).
+            Non-negative (``episode_negative``).
     """
 
     enabled: bool = False
@@ -187,6 +192,13 @@ class OperatorState:
     grasps: list[GraspIntent] = field(default_factory=list)
     hand_lock: bool = False
     calibrated: bool = False
+    episode: int = 0
+
+    def _check_wire(self, path: str) -> None:
+        """A decoded operator state's episode number is not negative."""
+        if self.episode < 0:
+            where = f"{path}.episode".lstrip(".")
+            raise MessageError(where, f"{self.episode} is negative", "episode_negative")
 
 
 @dataclass

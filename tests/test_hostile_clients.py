@@ -467,6 +467,8 @@ SCHEMA_ROWS = {
     "no_controllers": (_drop("controllers"), "missing_field"),
     "no_operator_grasps": (_drop("operator", "grasps"), "missing_field"),
     "no_operator_hand_lock": (_drop("operator", "hand_lock"), "missing_field"),
+    "no_operator_episode": (_drop("operator", "episode"), "missing_field"),
+    "negative_episode": (_set(-1, "operator", "episode"), "episode_negative"),
     "no_header_origin_ns": (_drop("header", "origin_ns"), "missing_field"),
     "no_tracker_valid": (_drop("trackers", "valid"), "missing_field"),
     "no_tracker_sensed_ns": (_drop("trackers", "sensed_ns"), "missing_field"),

@@ -41,6 +41,7 @@ operator = st.builds(
     grasps=st.lists(grasp, max_size=2),
     hand_lock=st.booleans(),
     calibrated=st.booleans(),
+    episode=st.integers(0, 2**63 - 1),
 )
 tracker = st.builds(
     m.TrackerPose,
@@ -298,6 +299,7 @@ def _minimal(cls: type) -> object:
     [
         (lambda d: d.update(frame="world"), "unknown_value"),
         (lambda d: d["operator"].update(engaged_sets=["left_leg"]), "unknown_value"),
+        (lambda d: d["operator"].update(episode=-1), "episode_negative"),
         (
             lambda d: d["trackers"][0]["pose"].update(orientation_xyzw=[1, 1, 1, 1]),
             "quaternion_not_unit",

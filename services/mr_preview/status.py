@@ -115,7 +115,8 @@ class StatusBoard:
         out = [
             f"**operator:** {'enabled' if op.enabled else 'disabled'}, engaged: {sets}, "
             f"hand lock {'on' if op.hand_lock else 'off'}, "
-            f"{'calibrated' if op.calibrated else 'not calibrated'}  "
+            f"{'calibrated' if op.calibrated else 'not calibrated'}, "
+            f"{f'episode {op.episode} recording' if op.episode else 'no episode'}  "
         ]
         for g in op.grasps:
             out.append(f"**{g.side} hand:** {g.grasp_type} {g.closure:.2f}  ")

@@ -25,9 +25,14 @@ Arrays (``T`` samples, ``J`` joints; trackers ``head, left, right, waist``; hand
 ``valid``                           [T]       joint state, trackers and command all fresh
 =================================== ========= ===========================================
 
-Episodes: the whole recording, or the time ranges given by ``--episodes 0:12.5,20:41``
-(seconds since the recording's start). Operator-marked boundaries need a field on the wire
-that does not exist yet (see docs/recording.md).
+Episodes, in this order of precedence:
+
+1. ``--episodes 0:12.5,20:41``: those time ranges (seconds since the recording's start);
+2. the episodes the operator marked (the ``episode`` button, ``OperatorState.episode`` in the
+   tracker frames, see :mod:`.episodes`): one file per marked episode, from the frame that
+   started it up to (not including) the frame that ended it, its number, gateway run and
+   whether both presses were recorded in ``meta.json``;
+3. otherwise the whole recording.
 
 Module-level imports stay light: the CLI imports this module to build ``--help``.
 """
@@ -39,9 +44,12 @@ import json
 import sys
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from astro_teleop.common.messages import TRACKER_NAMES
+
+if TYPE_CHECKING:
+    from astro_teleop.services.recorder.episodes import Episode
 
 TRACKERS = TRACKER_NAMES
 HANDS = ("left", "right")
@@ -60,7 +68,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--episodes",
         metavar="START:END[,...]",
-        help="episodes as time ranges since the recording's start [s] (default: all of it)",
+        help="episodes as time ranges since the recording's start [s] (default: the episodes "
+        "the operator marked, else all of it)",
     )
 
 
@@ -116,8 +125,11 @@ class Stream:
         return out, fresh
 
 
-def _streams(recording: Any, root: str, joint_names: list[str]) -> dict[str, Stream]:
-    """Decode the four streams an episode is made of (invalid messages left out)."""
+def _streams(
+    recording: Any, root: str, joint_names: list[str]
+) -> tuple[dict[str, Stream], list[Episode]]:
+    """Decode the four streams an episode is made of (invalid messages left out), and the
+    episodes the operator marked in the tracker frames."""
     import numpy as np
 
     from astro_teleop.common.messages import (
@@ -128,6 +140,7 @@ def _streams(recording: Any, root: str, joint_names: list[str]) -> dict[str, Str
         TrackerFrame,
         decode,
     )
+    from astro_teleop.services.recorder.episodes import marked_episodes
 
     kinds = {
         f"{root}/joint_state": ("state", JointState),
@@ -175,7 +188,7 @@ def _streams(recording: Any, root: str, joint_names: list[str]) -> dict[str, Str
         return Stream(t, values)
 
     f8 = np.float64
-    return {
+    streams = {
         "state": stream(
             "state",
             {
@@ -206,6 +219,7 @@ def _streams(recording: Any, root: str, joint_names: list[str]) -> dict[str, Str
         ),
         "grasp": stream("grasp", {"action.grasp_closure": (lambda m: hands(m.grasps), (2,), f8)}),
     }
+    return streams, marked_episodes(rows["trackers"])
 
 
 def joint_names_of(recording: Any, root: str) -> list[str]:
@@ -226,9 +240,14 @@ def export_npz(
     out_dir: Path,
     rate_hz: float,
     max_age_ms: float,
-    episodes: list[tuple[float, float | None]],
+    episodes: list[tuple[float, float | None]] | None = None,
 ) -> dict[str, Any]:
-    """Write the episodes and ``meta.json``; returns the metadata written."""
+    """Write the episodes and ``meta.json``; returns the metadata written.
+
+    Args:
+        episodes: time ranges [s since the recording's start] (``None`` for no end); None:
+            the operator's marked episodes if the recording has any, else all of it.
+    """
     import numpy as np
 
     from astro_teleop.services.recorder.static_info import META_RECORDING, META_SOFTWARE
@@ -236,7 +255,7 @@ def export_npz(
     meta_in = recording.metadata()
     root = meta_in.get(META_RECORDING, {}).get("key_root", "astro_teleop/astro")
     names = joint_names_of(recording, root)
-    streams = _streams(recording, root, names)
+    streams, marks = _streams(recording, root, names)
     starts = [s.t_ns[0] for s in streams.values() if len(s.t_ns)]
     ends = [s.t_ns[-1] for s in streams.values() if len(s.t_ns)]
     if not starts:
@@ -244,12 +263,34 @@ def export_npz(
     t0, t_last = min(starts), max(ends)
     period_ns = round(1e9 / rate_hz)
     max_age_ns = int(max_age_ms * 1e6)
+    # (first, end [ns], end included, what meta.json says of it)
+    ranges: list[tuple[int, int, bool, dict[str, Any]]] = []
+    if episodes is not None:
+        cut_by = "time_ranges"
+        for a, b in episodes:
+            last = t_last if b is None else min(t_last, t0 + int(b * 1e9))
+            ranges.append((t0 + int(a * 1e9), last, True, {"episode": None}))
+    elif marks:
+        cut_by = "operator_marks"
+        for m in marks:
+            marked = {
+                "episode": m.episode,
+                "marked_start_s": (m.start_ns - t0) * 1e-9,
+                "marked_end_s": (m.end_ns - t0) * 1e-9,
+                "source": m.source,
+                "run_id": m.run_id,
+                "start_observed": m.start_observed,
+                "end_observed": m.end_observed,
+            }
+            ranges.append((m.start_ns, m.end_ns, not m.end_observed, marked))
+    else:
+        cut_by = "whole_recording"
+        ranges.append((t0, t_last, True, {"episode": None}))
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
-    for i, (a, b) in enumerate(episodes):
-        first = t0 + int(a * 1e9)
-        last = t_last if b is None else min(t_last, t0 + int(b * 1e9))
-        grid = np.arange(first, last + 1, period_ns, dtype=np.int64)
+    for i, (first, last, included, about) in enumerate(ranges):
+        grid = np.arange(first, last + 1 if included else last, period_ns, dtype=np.int64)
+        a = (first - t0) * 1e-9
         arrays: dict[str, Any] = {"time_s": (grid - t0) * 1e-9}
         fresh = {}
         for kind, s in streams.items():
@@ -265,6 +306,7 @@ def export_npz(
                 "end_s": float(arrays["time_s"][-1]) if len(grid) else a,
                 "samples": len(grid),
                 "valid_samples": int(arrays["valid"].sum()),
+                **about,
             }
         )
     meta = {
@@ -278,6 +320,7 @@ def export_npz(
         "tracker_pose_layout": ["x_m", "y_m", "z_m", "qx", "qy", "qz", "qw"],
         "hands": list(HANDS),
         "frame": "robot_base",
+        "episodes_from": cut_by,
         "episodes": written,
         "software": meta_in.get(META_SOFTWARE, {}),
         "arrays": {k: list(v.shape[1:]) for k, v in arrays.items()} if written else {},
@@ -293,7 +336,7 @@ def run(args: argparse.Namespace) -> int:
 
     if not args.rate_hz > 0:
         raise ConfigError("--rate-hz", f"must be > 0, got {args.rate_hz}")
-    episodes = parse_episodes(args.episodes)
+    episodes = parse_episodes(args.episodes) if args.episodes else None
     try:
         recording = RecordingFile(args.file)
         out = Path(args.out) if args.out else Path(args.file).with_suffix("")
@@ -302,8 +345,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"astro-teleop export: {exc}", file=sys.stderr)
         return 1
     for e in meta["episodes"]:
+        number = f"episode {e['episode']}: " if e["episode"] is not None else ""
         print(
-            f"{out / e['file']}: {e['samples']} samples at {args.rate_hz:g} Hz "
+            f"{out / e['file']}: {number}{e['samples']} samples at {args.rate_hz:g} Hz "
             f"({e['start_s']:.2f}..{e['end_s']:.2f} s, {e['valid_samples']} valid)"
         )
     return 0

@@ -12,7 +12,9 @@ the recorder derives:
                                 service's diagnostics
 ``/foxglove/log``               ``foxglove.Log``: bridge mode changes, lease holder changes,
                                 services coming and going (liveliness), operator changes
-                                (deadman, engaged joint sets, calibration, hand lock), gaps
+                                (deadman, engaged joint sets, calibration, hand lock), gaps,
+                                and episode starts and ends (written by the writer from
+                                :mod:`.episodes`)
 
 Each converter takes the decoded msgpack map (what the codec wrote) and returns
 ``(topic, schema name, JSON Schema, message)`` tuples; the writer thread serialises them.

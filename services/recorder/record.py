@@ -180,6 +180,7 @@ class Recorder:
             "liveliness_changes": c.liveliness,
             "foxglove_written": c.foxglove_written,
             "foxglove_skipped": c.foxglove_skipped,
+            "episode_events": c.episode_events,
             "files": c.files,
             "missing": c.missing,
             "gaps": c.gaps,

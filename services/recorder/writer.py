@@ -6,6 +6,9 @@ Zenoh's callback threads only copy the payload, stamp the receive time and
 whole body: the recorder keeps what was on the wire, a reader decodes strictly), accounts for
 the publisher's sequence (:mod:`.gaps`), writes the original bytes, derives the Foxglove
 channels and closes chunks on time, so the file writing never holds a Zenoh thread.
+
+It also writes the operator's episode marks (:mod:`.episodes`, from the tracker frames'
+``operator.episode``) on the ``/astro_teleop/episodes`` channel, Foxglove channels on or off.
 """
 
 from __future__ import annotations
@@ -21,10 +24,25 @@ from typing import Any
 
 import msgpack
 
-from astro_teleop.common.messages import MESSAGE_TYPES, SCHEMA_VERSION, now_ns
+from astro_teleop.common.messages import (
+    MESSAGE_TYPES,
+    SCHEMA_VERSION,
+    MessageError,
+    TrackerFrame,
+    decode,
+    now_ns,
+)
 from astro_teleop.common.runtime import LatencyStats, RateMeter
 from astro_teleop.services.recorder.config import RecorderConfig
-from astro_teleop.services.recorder.foxglove import FoxgloveDeriver
+from astro_teleop.services.recorder.episodes import (
+    EVENT_SCHEMA,
+    EVENT_SCHEMA_NAME,
+    EVENTS_TOPIC,
+    EpisodeEvent,
+    EpisodeMarker,
+)
+from astro_teleop.services.recorder.foxglove import INFO, FoxgloveDeriver
+from astro_teleop.services.recorder.foxglove import log as fox_log
 from astro_teleop.services.recorder.gaps import GapCounter
 from astro_teleop.services.recorder.session_file import SessionFile, StaticInfo
 from astro_teleop.services.recorder.static_info import META_GAPS, META_RECORDER
@@ -111,6 +129,7 @@ class WriterCounts:
     out_of_order: int = 0
     max_queue_depth: int = 0
     write_errors: int = 0
+    episode_events: int = 0
     by_topic: dict[str, int] = field(default_factory=dict)
 
 
@@ -143,6 +162,7 @@ class RecordingWriter:
         self._max_queued_bytes = int(config.queue_max_mb * 1e6)
         self._gaps = GapCounter()
         self._file: SessionFile | None = None
+        self._episodes = EpisodeMarker()
         self._fox = (
             FoxgloveDeriver(config.foxglove.joint_state_rate_hz)
             if config.foxglove.enabled
@@ -248,6 +268,7 @@ class RecordingWriter:
             chunk_size_bytes=int(self.config.chunk_size_kb * 1000),
             chunk_duration_s=self.config.chunk_duration_ms * 1e-3,
         )
+        self._episodes = EpisodeMarker()  # each file tells its own episodes, as export reads it
         self.paths.append(path)
         self.counts.files = len(self.paths)
         log.info("recording to %s", path)
@@ -322,6 +343,8 @@ class RecordingWriter:
         c.written += 1
         self.rate.tick()
         self.latency.add_ns("received->written", item.t_ns, now_ns())
+        if p.msg_type == "trackers":
+            self._write_episode_events(f, self._episode_events(item, p))
         if self._fox is None:
             return
         derived = []
@@ -334,6 +357,29 @@ class RecordingWriter:
         except (KeyError, TypeError, ValueError, AttributeError):
             c.foxglove_skipped += 1  # a body that is not what its type says: raw copy kept
         self._write_derived(f, derived, item.t_ns)
+
+    def _episode_events(self, item: Item, p: Parsed) -> list[EpisodeEvent]:
+        """The episode starts and ends this tracker frame makes: a frame whose raw episode
+        differs from its run's current one is decoded strictly, and counts only if valid."""
+        op = p.body.get("operator")
+        raw = op.get("episode") if isinstance(op, dict) else None
+        if not self._episodes.changes(p.source, p.run_id, raw):
+            self._episodes.last_ns[(p.source, p.run_id)] = item.t_ns
+            return []
+        try:
+            frame = decode(item.payload, TrackerFrame)
+        except MessageError:
+            return []
+        return self._episodes.update(item.t_ns, p.source, p.run_id, p.seq, frame.operator.episode)
+
+    def _write_episode_events(self, f: SessionFile, events: list[EpisodeEvent]) -> None:
+        for e in events:
+            cid = f.json_channel(EVENTS_TOPIC, EVENT_SCHEMA_NAME, EVENT_SCHEMA)
+            f.write(cid, e.t_ns, e.t_ns, json.dumps(e.to_json()).encode())
+            self.counts.episode_events += 1
+            log.info("%s", e.text())
+            if self._fox is not None:
+                self._write_derived(f, [fox_log(e.t_ns, INFO, "operator", e.text())], e.t_ns)
 
     def _write_derived(self, f: SessionFile, derived: list, t_ns: int) -> None:
         for topic, name, schema, msg in derived:

@@ -1,10 +1,15 @@
 """Operator intent from mapped actions: deadman, clutch and selection per joint set, grasp type
-cycling and closure per hand, hand-offset lock toggle, calibration requests.
+cycling and closure per hand, hand-offset lock toggle, calibration requests, episode marks.
 
 This is state only; the behaviour (holding, re-anchoring, rigid hand pair) is the IK server's.
 ``engaged_sets`` are the joint sets that are selected (``select_<set>`` toggles) and not clutched
 out (``clutch_<set>`` held), in the order of :data:`JOINT_SETS`; when a set re-enters it, the IK
 server re-anchors that set's targets to the current robot pose, so clutching never jumps.
+
+Episode marks: each ``episode`` event toggles a learning episode; starting one numbers it (1, 2,
+... for this gateway run) and ``OperatorState.episode`` carries that number until it ends (0
+between episodes). The recorder writes each change as an event and ``astro-teleop export`` cuts
+the recording there; the robot's behaviour does not depend on it.
 """
 
 from __future__ import annotations
@@ -42,6 +47,9 @@ class OperatorLogic:
         self.hand_lock = False
         self.enabled = False
         self.clutched_out: set[str] = set()
+        self.episodes_started = 0
+        """Episodes started so far [count]; the last one's number."""
+        self.in_episode = False
 
     def update(self, actions: ActionFrame) -> bool:
         """Apply one frame of actions; returns True if a calibration was requested."""
@@ -52,6 +60,10 @@ class OperatorLogic:
                 self.selected ^= {s}
         if "hand_lock" in actions.events:
             self.hand_lock = not self.hand_lock
+        if "episode" in actions.events:
+            self.in_episode = not self.in_episode
+            if self.in_episode:
+                self.episodes_started += 1
         n = len(self.grasp_types)
         for side in SIDES:
             if f"grasp_cycle_next_{side}" in actions.events:
@@ -60,6 +72,11 @@ class OperatorLogic:
                 self.grasp_index[side] = (self.grasp_index[side] - 1) % n
             self.closure[side] = actions.analog.get(f"grasp_closure_{side}", 0.0)
         return "calibrate" in actions.events
+
+    @property
+    def episode(self) -> int:
+        """The number of the episode in progress, 0 between episodes."""
+        return self.episodes_started if self.in_episode else 0
 
     @property
     def engaged_sets(self) -> list[str]:
@@ -79,4 +96,5 @@ class OperatorLogic:
             ],
             hand_lock=self.hand_lock,
             calibrated=calibrated,
+            episode=self.episode,
         )
