@@ -232,7 +232,10 @@ def test_the_operator_certificate_cannot_command_the_joints(stack: SecureStack) 
 def _assert_none_reached_the_bridge(stack: SecureStack, before: dict[str, int]) -> None:
     after = stack.robot.fresh_diag("bridge").counters
     changed = {k: after[k] - before.get(k, 0) for k in after if after[k] != before.get(k, 0)}
-    assert not any(k.startswith(("dropped", "rejected", "command_")) for k in changed), (
+    # The bridge's own refusals of a foreign command; under load the legit IK's late commands
+    # also count (command_stale, command_rejected_too_old): they are not the attacker's.
+    refusals = ("dropped", "rejected", "command_not_commander", "second_publisher")
+    assert not [k for k in changed if k.startswith(refusals)], (
         f"the commands reached the bridge (refused there, not at the router): {changed}"
     )
 
