@@ -78,7 +78,8 @@ def test_a_changed_robot_does_not_reproduce_and_compare_names_each_joint(
     (tmp_path / "astro.urdf").write_bytes((robot_dir / "astro.urdf").read_bytes())
     changed = tmp_path / "astro.toml"
     changed.write_text(toml.replace("velocity_limit_scale = 0.9", "velocity_limit_scale = 0.3"))
-    out = _rerun(str(session), "--robot-config", str(changed), "--compare")
+    # The first 5 s hold the first difference (the slower limits bite within the first second).
+    out = _rerun(str(session), "--robot-config", str(changed), "--compare", "--until-s", "5")
     assert out.returncode == 1, out.stdout + out.stderr
     assert "first difference" in out.stdout
     assert "right_elbow" in out.stdout and "max|dq| [rad]" in out.stdout

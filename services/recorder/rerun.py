@@ -48,6 +48,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="continue every step from the recorded command (compare steps, not trajectories)",
     )
     parser.add_argument(
+        "--until-s",
+        type=float,
+        metavar="S",
+        help="re-run only each IK run's first S seconds of commands (a quick regression check)",
+    )
+    parser.add_argument(
         "--log-level", default="WARNING", choices=["DEBUG", "INFO", "WARNING", "ERROR"]
     )
 
@@ -151,6 +157,16 @@ def run(args: argparse.Namespace) -> int:
         key=lambda m: m.log_time_ns,
     )
     runs = command_runs(by_topic[f"{root}/joint_command"])
+    if args.until_s is not None:
+        if not args.until_s > 0:
+            print("astro-teleop rerun: --until-s must be > 0 s", file=sys.stderr)
+            return 2
+        runs = {
+            run: [
+                c for c in cmds if c.header.stamp_ns - cmds[0].header.stamp_ns <= args.until_s * 1e9
+            ]
+            for run, cmds in runs.items()
+        }
     print(
         f"{args.file}: {len(runs)} IK run(s), {len(inputs)} inputs; robot "
         f"{'from --robot-config' if args.robot_config else 'as recorded'} ({robot.config.name}), "
