@@ -107,12 +107,12 @@ class ServiceNode:
     def publisher(self, key: str, express: bool = True, optional: bool = False) -> Publisher:
         """A publisher on ``key``. With TLS, a key the role may not put raises
         :class:`StartupError`, unless ``optional``: its puts are then counted, not sent."""
-        allowed = self.grant is None or self.grant.may_put(self.keys, key)
-        if not allowed and not optional:
-            assert self.grant is not None
+        grant = self.grant
+        allowed = grant is None or grant.may_put(self.keys, key)
+        if grant is not None and not allowed and not optional:
             raise StartupError(
-                f"role {self.grant.role!r} may not put {key} (the router's access control; "
-                f"its puts: {', '.join(self.grant.puts)})"
+                f"role {grant.role!r} may not put {key} (the router's access control; "
+                f"its puts: {', '.join(grant.puts)})"
             )
         pub = Publisher(self.session, key, express=express, allowed=allowed)
         self._declared.append(pub)
