@@ -6,6 +6,7 @@ and it exports to episodes that hold what was recorded."""
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import threading
 from pathlib import Path
@@ -83,6 +84,43 @@ def test_a_changed_robot_does_not_reproduce_and_compare_names_each_joint(
     assert out.returncode == 1, out.stdout + out.stderr
     assert "first difference" in out.stdout
     assert "right_elbow" in out.stdout and "max|dq| [rad]" in out.stdout
+
+
+MCAP_INFO = ROOT / "tests" / "browser" / "mcap_info.mjs"
+NODE = shutil.which("node")
+
+
+@pytest.mark.skipif(
+    NODE is None or not (MCAP_INFO.parent / "node_modules" / "@mcap" / "core").is_dir(),
+    reason="needs node and `npm ci --prefix tests/browser` (@mcap/core, fzstd)",
+)
+def test_the_mcap_authors_reader_opens_the_session_as_foxglove_would(session: Path) -> None:
+    """The Go `mcap info` CLI is on no registry reachable here; its authors' TypeScript reader
+    (@mcap/core, what Foxglove opens files with) reads the summary and index, then every
+    message back through the chunk index, and agrees with the Python reader on every count."""
+    out = subprocess.run(
+        [str(NODE), str(MCAP_INFO), str(session)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=True,
+    )
+    info = json.loads(out.stdout)
+    with open(session, "rb") as f:
+        summary = make_reader(f).get_summary()
+    assert summary is not None and summary.statistics is not None
+    counts = summary.statistics.channel_message_counts
+    python = {summary.channels[c].topic: n for c, n in counts.items()}
+    node = {c["topic"]: c["messages"] for c in info["channels"]}
+    assert node == python
+    assert info["read_back"] == info["messages"] == summary.statistics.message_count > 1000
+    for key in (KEYS.trackers, KEYS.joint_state, KEYS.joint_command, KEYS.grasp_command):
+        assert node[key] > 0, key
+    assert node[KEYS.ik_preview] > 0
+    assert {c["message_encoding"] for c in info["channels"]} == {"msgpack", "json"}
+    assert any(a.endswith(".urdf") for a in info["attachments"]), info["attachments"]
+    assert any(a.endswith(".toml") for a in info["attachments"]), info["attachments"]
+    assert {"astro_teleop.software", "astro_teleop.recording"} <= set(info["metadata"])
 
 
 # ------------------------------------------------------------------ schemas (a small validator)
