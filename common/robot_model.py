@@ -558,7 +558,7 @@ def load_robot(config_path: str | Path, choose_pairs: bool = True) -> RobotModel
         raise ConfigError(exc.key, exc.reason, str(config_path)) from None
 
 
-def _resolve_path(root: Path, path: Path, key: str) -> Path:
+def resolve_config_path(root: Path, path: Path, key: str) -> Path:
     """``path`` relative to ``root``, or ``dist://<distribution>/<path>`` in an installed
     Python distribution."""
     text = str(path)
@@ -615,11 +615,12 @@ def _add_frames(model: pin.Model, config: RobotConfig) -> None:
 
 def _build(config: RobotConfig, config_path: Path, select: bool = True) -> RobotModel:
     root = config_path.parent
-    urdf_path = _resolve_path(root, config.urdf, "urdf")
+    urdf_path = resolve_config_path(root, config.urdf, "urdf")
     if not urdf_path.is_file():
         raise ConfigError("urdf", f"URDF file not found: {urdf_path}")
     package_dirs = [urdf_path.parent] + [
-        _resolve_path(root, p, f"package_dirs[{k}]") for k, p in enumerate(config.package_dirs)
+        resolve_config_path(root, p, f"package_dirs[{k}]")
+        for k, p in enumerate(config.package_dirs)
     ]
     dirs = [str(p) for p in package_dirs]
     full = pin.buildModelFromUrdf(str(urdf_path))
@@ -737,7 +738,7 @@ def _build(config: RobotConfig, config_path: Path, select: bool = True) -> Robot
     )
     srdf = []
     if cc.srdf is not None:
-        srdf_path = _resolve_path(root, cc.srdf, "collision.srdf")
+        srdf_path = resolve_config_path(root, cc.srdf, "collision.srdf")
         srdf = srdf_ignore_entries(model, collision_model, srdf_path)
     pairs: list[tuple[int, int]] = []
     ignored_pairs: list[IgnoredPair] = []

@@ -53,7 +53,7 @@ from stackutil import (
     spawn,
 )
 
-from astro_teleop.common.robot_model import RobotModel, _resolve_path, load_robot
+from astro_teleop.common.robot_model import RobotModel, load_robot, resolve_config_path
 
 ROBOTS_DIR = Path(__file__).resolve().parent / "robots"
 ROBOTS = {
@@ -125,7 +125,9 @@ class HullChecker:
         links = [self.model.frames[o.parentFrame].name for o in objects]
         ignore = [tuple(e[:2]) for e in cfg.collision.ignore]
         if cfg.collision.srdf is not None:
-            srdf = _resolve_path(robot.config_path.parent, cfg.collision.srdf, "collision.srdf")
+            srdf = resolve_config_path(
+                robot.config_path.parent, cfg.collision.srdf, "collision.srdf"
+            )
             ignore += [
                 (e.get("link1", ""), e.get("link2", ""))
                 for e in ET.parse(srdf).getroot().iter("disable_collisions")

@@ -114,7 +114,7 @@ def robot_attachments(config_path: Path) -> tuple[list[Attachment], dict[str, st
     """The robot config TOML and its URDF as attachments, and the ``astro_teleop.robot``
     metadata naming them.
 
-    The URDF is found as the robot loader finds it (``robot_model._resolve_path``): relative
+    The URDF is found as the robot loader finds it (``robot_model.resolve_config_path``): relative
     to the TOML, or ``dist://<distribution>/<path>`` in an installed Python distribution. A
     relative URDF is attached as ``robot/<path as the TOML gives it>`` (so the extracted
     config loads unchanged); a ``dist://`` one as ``robot/dist/<distribution>/<path>``, a copy
@@ -124,12 +124,12 @@ def robot_attachments(config_path: Path) -> tuple[list[Attachment], dict[str, st
         ConfigError: key ``urdf``, if the TOML names a distribution that is not installed.
         OSError: if the TOML or the URDF cannot be read.
     """
-    from astro_teleop.common.robot_model import _resolve_path  # pinocchio: only here
+    from astro_teleop.common.robot_model import resolve_config_path  # pinocchio: only here
 
     text = config_path.read_bytes()
     data = tomllib.loads(text.decode())
     urdf = str(data.get("urdf", ""))
-    urdf_path = _resolve_path(config_path.parent, Path(urdf), "urdf")
+    urdf_path = resolve_config_path(config_path.parent, Path(urdf), "urdf")
     dist = ""
     if urdf.startswith("dist:"):
         urdf_rel = PurePosixPath("dist", urdf.removeprefix("dist:").lstrip("/"))
