@@ -117,9 +117,9 @@ def main() -> int:
     for load in ("quiet", "one core busy"):
         hog = None
         if load != "quiet":
-            hog = subprocess.Popen(
-                [sys.executable, "-c", "import os; os.sched_setaffinity(0, {0})\nwhile True: pass"]
-            )
+            # A CPU hog on purpose, in its own process (no Zenoh in it): the "one core busy".
+            busy_loop = "import os; os.sched_setaffinity(0, {0})\nwhile True: pass"
+            hog = subprocess.Popen([sys.executable, "-c", busy_loop])
         try:
             for variant in VARIANTS:
                 results[(load, variant)] = run(variant, args.seconds)

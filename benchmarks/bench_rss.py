@@ -127,6 +127,17 @@ def add_zenoh_override_argument(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def stop_process_group(proc: subprocess.Popen[str], timeout_s: float = 15.0) -> None:
+    """SIGINT the process's group (its own session), SIGKILL it after ``timeout_s``."""
+    if proc.poll() is None:
+        os.killpg(proc.pid, signal.SIGINT)
+    try:
+        proc.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+
+
 @contextmanager
 def running_stack(
     startup_timeout_s: float = 120.0,
@@ -185,13 +196,7 @@ def running_stack(
                 stack.pids[name] = child
         yield stack
     finally:
-        if up.poll() is None:
-            os.killpg(up.pid, signal.SIGINT)
-        try:
-            up.wait(15)
-        except subprocess.TimeoutExpired:
-            os.killpg(up.pid, signal.SIGKILL)
-            up.wait()
+        stop_process_group(up)
         errors.close()
         tmp.cleanup()
 

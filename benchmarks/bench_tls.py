@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
 import socket
 import subprocess
 import sys
@@ -32,6 +31,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from bench_rss import stop_process_group
 from bench_stack_latency import one_way_ms
 
 from astro_teleop.common import pki
@@ -161,12 +161,7 @@ def stack_round(certs: Path, variant: str, seconds: float) -> list[float]:
                 sub.undeclare()
     finally:
         for p in reversed(procs):
-            os.killpg(p.pid, signal.SIGINT)
-            try:
-                p.wait(15)
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait()
+            stop_process_group(p)
     return list(first.values())
 
 

@@ -215,16 +215,19 @@ def _names_and_q(stack: SecureStack) -> tuple[list[str], np.ndarray]:
     return list(last.names), q
 
 
+def _forged_command(names: list[str], q: np.ndarray, seq: int, run_id: int) -> bytes:
+    """A JointCommand claiming the IK's source, stamped now, encoded."""
+    t = now_ns()
+    msg = JointCommand(Header(seq, t, t, "ik/0", run_id), names, q.tolist(), [0.0] * len(q))
+    return encode(msg)
+
+
 def test_the_operator_certificate_cannot_command_the_joints(stack: SecureStack) -> None:
     names, q = _names_and_q(stack)
     before = stack.robot.fresh_diag("bridge").counters
-
-    def command(i: int) -> None:
-        t = now_ns()
-        msg = JointCommand(Header(i + 1, t, t, "ik/0", 99), names, q.tolist(), [0.0] * len(q))
-        stack.session.put(KEYS.joint_command, encode(msg))
-
-    moved = stack.for_1s(command)
+    moved = stack.for_1s(
+        lambda i: stack.session.put(KEYS.joint_command, _forged_command(names, q, i + 1, 99))
+    )
     assert moved < MOVED_RAD, f"an operator's JointCommand moved the robot by {moved:.4f} rad"
     _assert_none_reached_the_bridge(stack, before)
 
@@ -280,13 +283,9 @@ def test_no_service_listens_anywhere_and_a_peer_gets_no_path_around_the_router(
     names, q = _names_and_q(stack)
     before = stack.robot.fresh_diag("bridge").counters
     with zenoh.open(conf) as peer:
-
-        def command(i: int) -> None:
-            t = now_ns()
-            msg = JointCommand(Header(i + 1, t, t, "ik/0", 98), names, q.tolist(), [0.0] * len(q))
-            peer.put(KEYS.joint_command, encode(msg))
-
-        moved = stack.for_1s(command)
+        moved = stack.for_1s(
+            lambda i: peer.put(KEYS.joint_command, _forged_command(names, q, i + 1, 98))
+        )
     assert moved < MOVED_RAD, f"a peer's JointCommand moved the robot by {moved:.4f} rad"
     _assert_none_reached_the_bridge(stack, before)
 
