@@ -110,6 +110,9 @@ class Stack:
             )
 
         _wait(reported, 10.0, f"browser camera never reached {position}")
+        # Position and look-at reach the browser as two updates: it may report between them
+        # (new position, old look-at; seen once with a core busy). Its latest report counts.
+        threading.Event().wait(0.5)
         return next(
             la
             for t, p, la in reversed(self.camera_reports)
