@@ -1,8 +1,9 @@
 """The broad phase of ``PairDistances`` never skips a pair that matters.
 
-Sphere bounds are checked against coal's exhaustive distances on random in-limit postures
-(Astro's primitives and, when example-robot-data is installed, Romeo's 337 hull pairs), and
-closed-loop IK runs with and without the broad phase give the same commands.
+Sphere bounds and the bounds carried over steps are checked against coal's exhaustive
+distances on random in-limit postures and walks (Astro's primitives and, when
+example-robot-data is installed, Romeo's 337 hull pairs), and closed-loop IK runs with and
+without the broad phase give the same commands.
 """
 
 from __future__ import annotations
@@ -65,14 +66,38 @@ def test_sphere_bounds_never_exceed_the_exact_distance(robot: RobotModel) -> Non
     assert penetrating > 0, "no random posture had a contact: the test checks nothing there"
 
 
-def test_local_lever_bounds_every_gradient(robot: RobotModel) -> None:
+def test_levers_bound_every_gradient(robot: RobotModel) -> None:
     pairs = PairDistances(robot)
     data = robot.model.createData()
     for q in _postures(robot, 40, seed=3):
         pin.computeJointJacobians(robot.model, data, q)
         pairs.distances(data)
         G = pairs.gradients(data, np.arange(pairs.n_pairs))
-        assert np.all(np.abs(G) <= pairs.local_lever(data) + 1e-9)
+        assert np.all(np.abs(G) <= pairs.lever + 1e-9)
+
+
+def test_carried_bounds_never_exceed_the_exact_distance(robot: RobotModel) -> None:
+    """Along a random walk (steps up to 0.1 rad per joint, clipped to the limits), the bound
+    carried over from each pair's last exact distance stays below the exact distance, and
+    every pair that matters is computed exactly."""
+    exhaustive, carried = PairDistances(robot), PairDistances(robot)
+    data = robot.model.createData()
+    threshold = robot.config.collision.activation_distance_m + 0.02
+    rng = np.random.default_rng(5)
+    q = robot.q_neutral.copy()
+    skipped = 0
+    for _ in range(300):
+        q = np.clip(q + rng.uniform(-0.1, 0.1, q.size), robot.q_lower, robot.q_upper)
+        pin.forwardKinematics(robot.model, data, q)
+        h_ex = exhaustive.distances(data)
+        h = carried.distances(data, threshold, q)
+        assert np.all(h <= h_ex + 2e-6), "a carried bound exceeds the exact distance"
+        matters = h_ex < threshold
+        assert carried.exact[matters].all()
+        np.testing.assert_allclose(h[carried.exact], h_ex[carried.exact], atol=2e-6)
+        assert np.all(h[~carried.exact] >= threshold)
+        skipped += int((~carried.exact).sum())
+    assert skipped > 0, "no pair was ever skipped: the carried bound was not exercised"
 
 
 def test_broad_phase_keeps_few_pairs_at_neutral(robot: RobotModel) -> None:
@@ -84,14 +109,12 @@ def test_broad_phase_keeps_few_pairs_at_neutral(robot: RobotModel) -> None:
 
 
 class _Exhaustive(TeleopIk):
-    """TeleopIk with the broad phase off (every pair's exact distance at every step) and the
-    safety layer's reach test on the lever bounds over all configurations, not the local
-    ones: the reference the fast path must reproduce."""
+    """TeleopIk with the broad phase off (every pair's exact distance at every step): the
+    reference the fast path must reproduce."""
 
     def __init__(self, robot: RobotModel, dt_s: float) -> None:
         super().__init__(robot, dt_s)
         self.safety.broad_phase_m = lambda *args: None
-        self.safety.data = None
 
 
 def test_ik_commands_are_the_same_with_and_without_broad_phase(robot: RobotModel) -> None:

@@ -38,11 +38,18 @@ threshold (through pinocchio's active-pair mask, in one C++ loop) and reports th
 choose the threshold above every distance at which they act (the barrier's activation, the
 safety layer's reach, a slack for one step's motion), so no pair that matters is skipped, and
 ``h < 0`` (contact) is never a bound: a threshold is > 0.
+
+**Bounds carried over steps.** Given ``q``, :meth:`PairDistances.distances` needs no sphere at
+all: by the lever bounds, ``h_p(q) >= h_p(q_p) - sum_k lever[p, k] |q_k - q_p,k|`` for the
+configuration ``q_p`` where pair ``p`` was last computed exactly (the straight joint-space
+path from ``q_p`` to ``q``; every active joint is 1-DoF, so ``q - q_p`` is that path's
+displacement). That bound costs one ``(pairs, nv)`` product, where the spheres cost a read of
+every geometry placement from pinocchio, and a pair only comes back to coal once the
+motion since its last exact distance could have brought it within its threshold; the next
+exact distance resets its reference. Its first step computes every pair exactly.
 """
 
 from __future__ import annotations
-
-from collections.abc import Callable
 
 import coal
 import numpy as np
@@ -112,36 +119,48 @@ class PairDistances:
         self._all_active = True
         self._mask = np.zeros((len(objects), len(objects)), dtype=bool)
         self._centres: np.ndarray | None = None
+        self._h_ref = np.full(self.n_pairs, -np.inf)
+        """Exact distance [m] of each pair at its reference configuration :attr:`_q_ref`
+        (``-inf``: none yet)."""
+        self._q_ref = np.zeros((self.n_pairs, self.model.nv))
+        """``(n_pairs, nv)``: configuration [rad] of each pair's last exact distance."""
 
     def distances(
         self,
         data: pin.Data,
-        within_m: np.ndarray | float | Callable[[], np.ndarray | float] | None = None,
+        within_m: np.ndarray | float | None = None,
+        q: np.ndarray | None = None,
     ) -> np.ndarray:
         """Signed distance [m] of the checked pairs; needs forward kinematics in ``data``.
 
         Args:
             data: kinematics at the configuration.
-            within_m: broad-phase threshold [m] (per pair, or one for all, > 0), or a function
-                returning it, called once the geometry placements are updated (so it may use
-                :meth:`local_lever`): pairs whose sphere bound is below it get coal's exact
-                distance, the others their bound (``<= h``, and ``>= within_m``). None (or a
-                function returning None): every pair exactly.
+            within_m: broad-phase threshold [m] (per pair, or one for all, > 0): pairs whose
+                lower bound is below it get coal's exact distance, the others their bound
+                (``<= h``, and ``>= within_m``). None: every pair exactly.
+            q: the configuration [rad] of ``data``: the lower bound is then the one carried
+                over from each pair's last exact distance (module docstring); without it,
+                the bounding spheres'.
         """
         if self.n_pairs == 0:
             return np.zeros(0)
         pin.updateGeometryPlacements(self.model, data, self.geom_model, self.geom_data)
         self._centres = None
-        if callable(within_m):
-            within_m = within_m()
         if within_m is None:
             if not self._all_active:
                 self._set_active(np.ones(self.n_pairs, dtype=bool))
             pin.computeDistances(self.geom_model, self.geom_data)
             self.exact[:] = True
             self.exact_count = self.n_pairs
-            return np.array([r.min_distance for r in self.results])
-        bound = self.lower_bounds()
+            h = np.array([r.min_distance for r in self.results])
+            if q is not None:
+                self._h_ref[:] = h
+                self._q_ref[:] = q
+            return h
+        if q is None:
+            bound = self.lower_bounds()
+        else:
+            bound = self._h_ref - (self.lever * np.abs(q - self._q_ref)).sum(axis=1)
         need = bound < within_m
         self._set_active(need)
         pin.computeDistances(self.geom_model, self.geom_data)
@@ -150,6 +169,9 @@ class PairDistances:
         if idx.size:
             results = self.results
             h[idx] = [results[k].min_distance for k in idx]
+            if q is not None:
+                self._h_ref[idx] = h[idx]
+                self._q_ref[idx] = q
         self.exact = need
         self.exact_count = int(idx.size)
         return h
@@ -168,23 +190,6 @@ class PairDistances:
         centres = self.sphere_centres()
         gap = np.linalg.norm(centres[self.second] - centres[self.first], axis=1)
         return gap - self.sphere_radius[self.first] - self.sphere_radius[self.second]
-
-    def local_lever(self, data: pin.Data) -> np.ndarray:
-        """``(n_pairs, nv)`` bound on ``|dh/dq|`` at the current configuration [m/rad].
-
-        A joint column of the world Jacobian ``(v, w)`` moves a point ``p`` at ``v + w x p``
-        (its distance from a revolute axis); a witness point lies in its shape's bounding
-        sphere ``(c, r)``, so ``|dh_p/dq_k| <= |v_k + w_k x c| + r`` for the side that joint
-        ``k`` moves alone. Capped by :attr:`lever`. Needs ``pin.computeJointJacobians`` and
-        :meth:`distances` for the same ``q``.
-        """
-        c = self.sphere_centres()
-        J = data.J
-        Jv, Jw = J[:3].T, J[3:].T  # (nv, 3)
-        vel = Jv[None, :, :] + np.cross(Jw[None, :, :], c[:, None, :])  # (n_geom, nv, 3)
-        D = np.linalg.norm(vel, axis=2) + self.sphere_radius[:, None]
-        local = self.only1 * D[self.first] + self.only2 * D[self.second]
-        return np.minimum(local, self.lever)
 
     def _set_active(self, need: np.ndarray) -> None:
         """Activate exactly the pairs of mask ``need`` in pinocchio's collision-pair mask."""

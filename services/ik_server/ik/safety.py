@@ -75,7 +75,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import pinocchio as pin
 
 from astro_teleop.common.robot_model import RobotModel
 from astro_teleop.services.ik_server.ik.distances import PairDistances
@@ -108,21 +107,11 @@ class SelfCollisionSafety:
         robot: the loaded robot (``config.collision`` floor, gain, separation speed, penalty).
         pairs: the shared pair distances.
         a_max: acceleration limits of the stop [rad/s^2] (those the IK's commands respect).
-        data: the IK's kinematics, for the gradient bounds at the current configuration.
     """
 
-    def __init__(
-        self,
-        robot: RobotModel,
-        pairs: PairDistances,
-        a_max: np.ndarray,
-        data: pin.Data | None = None,
-    ) -> None:
+    def __init__(self, robot: RobotModel, pairs: PairDistances, a_max: np.ndarray) -> None:
         cfg = robot.config.collision
         self.pairs = pairs
-        self.data = data
-        """Kinematics (with ``computeJointJacobians``) of the steps; None: the lever bounds
-        over all configurations are used instead of the local ones."""
         self.floor_m = cfg.safety_floor_m
         self.gain = cfg.safety_gain
         self.separation_speed_m_s = cfg.separation_speed_m_s
@@ -136,48 +125,46 @@ class SelfCollisionSafety:
     def reach_m(self, lb: np.ndarray, ub: np.ndarray, dt_s: float) -> np.ndarray:
         """Per pair, a bound [m] on ``|g| T``: the most the linearised distance closes during
         this step, the lead and a stop for any ``x`` within ``[lb, ub]`` [rad/s], with the
-        gradient bound at the current configuration (:meth:`PairDistances.local_lever`, which
-        also bounds the exact gradients :meth:`rows` filters with)."""
+        lever bounds of :class:`PairDistances` (which bound the exact gradients :meth:`rows`
+        filters with, at every configuration)."""
         v = np.maximum(np.abs(lb), np.abs(ub))
-        travel = v * (2.0 * dt_s) + v * v / (2.0 * self.a_max)
-        return self._lever() @ travel
-
-    def _lever(self) -> np.ndarray:
-        """The gradient bound of the configuration of the last ``pairs.distances`` call."""
-        if self.data is None:
-            return self.pairs.lever
-        return self.pairs.local_lever(self.data)
+        travel = v * (2.0 * dt_s + v / (2.0 * self.a_max))
+        return self.pairs.lever @ travel
 
     def broad_phase_m(
-        self, activation_m: float, lb: np.ndarray, ub: np.ndarray, dt_s: float
+        self,
+        activation_m: float,
+        lb: np.ndarray,
+        ub: np.ndarray,
+        dt_s: float,
+        reach_m: np.ndarray | None = None,
     ) -> np.ndarray:
         """Per-pair broad-phase threshold [m] for :meth:`PairDistances.distances`: above every
         distance at which the barrier (``activation_m``) or this layer (:meth:`within_reach`)
         acts, plus the pair's largest closing over one step at the bounds (and 0.1 mm), so a
-        pair reported at its lower bound gets neither a barrier term nor a row. Call it after
-        the geometry placements are updated (as ``distances`` does with a callable)."""
+        pair reported at its lower bound gets neither a barrier term nor a row. ``reach_m``:
+        this step's :meth:`reach_m`, if already computed."""
         v = np.maximum(np.abs(lb), np.abs(ub))
-        reach = self.floor_m + (self.reach_m(lb, ub, dt_s) + 1e-9) / self.gain
-        step = self._lever() @ (v * dt_s)
+        if reach_m is None:
+            reach_m = self.reach_m(lb, ub, dt_s)
+        reach = self.floor_m + (reach_m + 1e-9) / self.gain
+        step = self.pairs.lever @ (v * dt_s)
         return np.maximum(reach, activation_m) + step + 1e-4
 
     def within_reach(
         self,
         h: np.ndarray,
-        lb: np.ndarray,
-        ub: np.ndarray,
-        dt_s: float,
+        reach_m: np.ndarray,
         exclude: np.ndarray | None = None,
     ) -> np.ndarray:
         """Indices of the pairs that could reach the floor during this step, the lead and a
-        stop, for any ``x`` within ``[lb, ub]`` [rad/s] (see the module docstring), except
-        the ``exclude`` mask (bodies in contact: see :meth:`recovery_terms`). The rows of the
-        pairs left out would all be dropped by :meth:`rows`' own test, which uses the exact
-        gradients (bounded by :meth:`reach_m`'s)."""
+        stop, for any ``x`` within this step's bounds (``reach_m``, from :meth:`reach_m`; see
+        the module docstring), except the ``exclude`` mask (bodies in contact: see
+        :meth:`recovery_terms`). The rows of the pairs left out would all be dropped by
+        :meth:`rows`' own test, which uses the exact gradients (bounded by the levers)."""
         if h.size == 0:
             return np.zeros(0, dtype=np.intp)
-        reach = self.reach_m(lb, ub, dt_s)
-        near = self.gain * (h - self.floor_m) < reach + 1e-9
+        near = self.gain * (h - self.floor_m) < reach_m + 1e-9
         return np.flatnonzero(near if exclude is None else near & ~exclude)
 
     def rows(

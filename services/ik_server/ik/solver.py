@@ -167,10 +167,7 @@ class TeleopIk:
         self.barrier = SelfCollisionBarrier(robot, self.pairs)
         cfg = robot.config.ik
         self.safety = SelfCollisionSafety(
-            robot,
-            self.pairs,
-            cfg.acceleration_share * np.asarray(robot.a_max, dtype=float),
-            self.data,
+            robot, self.pairs, cfg.acceleration_share * np.asarray(robot.a_max, dtype=float)
         )
         self._aux_pairs = PairDistances(robot)
         self.damping_bias = cfg.damping_bias
@@ -298,12 +295,15 @@ class TeleopIk:
         lb, ub = self.bounds(q, dt)
         involved |= (lb > 0.0) | (ub < 0.0)
 
+        reach_m = self.safety.reach_m(lb, ub, dt)
         h = self.pairs.distances(
-            self.data, lambda: self.safety.broad_phase_m(self.barrier.activation_m, lb, ub, dt)
+            self.data,
+            self.safety.broad_phase_m(self.barrier.activation_m, lb, ub, dt, reach_m),
+            q,
         )
         contact = self.pairs.in_contact(h)
         near = self.barrier.active(h, contact)
-        reach = self.safety.within_reach(h, lb, ub, dt, contact)
+        reach = self.safety.within_reach(h, reach_m, contact)
         needed = np.zeros(h.size, dtype=bool)
         needed[near] = True
         needed[reach] = True
