@@ -83,7 +83,7 @@ def run_teleop_ik(
     ``broad_phase=False``: every pair's exact distance at every step (the ablation)."""
     ik = TeleopIk(robot, dt_s=dt_s)
     if not broad_phase:
-        ik.safety.broad_phase_m = lambda *args: None
+        ik.safety.broad_phase_on = False
     hands = pose_tasks(robot)
     q = robot.q_neutral.copy()
     start = ik.task_poses(q)

@@ -114,7 +114,7 @@ class _Exhaustive(TeleopIk):
 
     def __init__(self, robot: RobotModel, dt_s: float) -> None:
         super().__init__(robot, dt_s)
-        self.safety.broad_phase_m = lambda *args: None
+        self.safety.broad_phase_on = False
 
 
 def test_ik_commands_are_the_same_with_and_without_broad_phase(robot: RobotModel) -> None:

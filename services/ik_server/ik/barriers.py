@@ -31,6 +31,7 @@ import numpy as np
 import pinocchio as pin
 
 from astro_teleop.common.robot_model import RobotModel
+from astro_teleop.services.ik_server.ik import kernels
 from astro_teleop.services.ik_server.ik.distances import PairDistances
 
 
@@ -94,6 +95,8 @@ class SelfCollisionBarrier:
         self.horizon_s = cfg.barrier.horizon_s
         self.pair_names = self.pairs.pair_names
         self.n_pairs = self.pairs.n_pairs
+        self.kernels = kernels.ENABLED_BY_DEFAULT
+        """Whether :meth:`qp_terms` runs its compiled kernel (else numpy)."""
 
     def distances(self, data: pin.Data) -> np.ndarray:
         """Signed distance [m] of every checked pair (see :meth:`PairDistances.distances`)."""
@@ -135,6 +138,13 @@ class SelfCollisionBarrier:
         if G is None:
             G = self.gradients(data, active)
         m = self.margin_m
+        if self.kernels:
+            P_add, c_add = np.zeros((nv, nv)), np.zeros(nv)
+            kernels.barrier_qp(
+                G, h[active] - m, self.mu, self.activation_m - m, self.delta_m,
+                self.horizon_s, P_add, c_add,
+            )  # fmt: skip
+            return active, G, P_add, c_add
         slope, curv = barrier_slope_curvature(
             h[active] - m, self.mu, self.activation_m - m, self.delta_m
         )

@@ -57,6 +57,7 @@ import pinocchio as pin
 
 from astro_teleop.common.collision_geometry import enclosing_sphere, mesh_points
 from astro_teleop.common.robot_model import RobotModel
+from astro_teleop.services.ik_server.ik import kernels
 
 _I1 = np.array([1, 2, 0])
 _I2 = np.array([2, 0, 1])
@@ -76,6 +77,7 @@ class PairDistances:
         exact: mask of the pairs whose last :meth:`distances` is coal's exact distance (the
             others are the broad phase's lower bound).
         exact_count: how many pairs the last :meth:`distances` computed exactly.
+        kernels: whether :meth:`gradients` runs its compiled kernel (else numpy).
     """
 
     def __init__(self, robot: RobotModel) -> None:
@@ -105,6 +107,8 @@ class PairDistances:
         """``(n_pairs, nv)``: 1 for velocities that move body 1 of the pair but not body 2."""
         self.only2 = s2 * (1.0 - s1)
         """Same for body 2. A velocity moving both bodies rigidly does not change ``h``."""
+        self.side = self.only2 - self.only1
+        """``(n_pairs, nv)``: +1 for velocities moving body 2 alone, -1 for body 1 alone."""
         self.results = list(self.geom_data.distanceResults)
         for request in self.geom_data.distanceRequests:
             request.enable_signed_distance = True
@@ -124,6 +128,7 @@ class PairDistances:
         (``-inf``: none yet)."""
         self._q_ref = np.zeros((self.n_pairs, self.model.nv))
         """``(n_pairs, nv)``: configuration [rad] of each pair's last exact distance."""
+        self.kernels = kernels.ENABLED_BY_DEFAULT
 
     def distances(
         self,
@@ -144,36 +149,52 @@ class PairDistances:
         """
         if self.n_pairs == 0:
             return np.zeros(0)
+        if within_m is None:
+            return self.exact_where(data, np.ones(self.n_pairs, dtype=bool), None, q)
+        if q is None:
+            pin.updateGeometryPlacements(self.model, data, self.geom_model, self.geom_data)
+            self._centres = None
+            bound = self.lower_bounds()
+        else:
+            bound = self.carried_bound(q)
+        return self.exact_where(data, bound < within_m, bound, q)
+
+    def carried_bound(self, q: np.ndarray) -> np.ndarray:
+        """Lower bound [m] on each pair's distance at ``q`` [rad], carried over from its last
+        exact distance by the lever bounds (module docstring); ``-inf`` before the first."""
+        return self._h_ref - (self.lever * np.abs(q - self._q_ref)).sum(axis=1)
+
+    def exact_where(
+        self, data: pin.Data, need: np.ndarray, bound: np.ndarray | None, q: np.ndarray | None
+    ) -> np.ndarray:
+        """Distances [m]: coal's exact one for the pairs of mask ``need``, ``bound`` (a lower
+        bound, reused as the output) for the others. With ``q`` [rad], the exact distances
+        become the pairs' references for :meth:`carried_bound`."""
         pin.updateGeometryPlacements(self.model, data, self.geom_model, self.geom_data)
         self._centres = None
-        if within_m is None:
+        results = self.results
+        if bound is None or need.all():
             if not self._all_active:
                 self._set_active(np.ones(self.n_pairs, dtype=bool))
             pin.computeDistances(self.geom_model, self.geom_data)
-            self.exact[:] = True
-            self.exact_count = self.n_pairs
-            h = np.array([r.min_distance for r in self.results])
-            if q is not None:
+            h = np.array([r.min_distance for r in results])
+            idx = None
+        else:
+            self._set_active(need)
+            pin.computeDistances(self.geom_model, self.geom_data)
+            idx = np.flatnonzero(need)
+            h = bound
+            if idx.size:
+                h[idx] = [results[k].min_distance for k in idx]
+        if q is not None:
+            if idx is None:
                 self._h_ref[:] = h
                 self._q_ref[:] = q
-            return h
-        if q is None:
-            bound = self.lower_bounds()
-        else:
-            bound = self._h_ref - (self.lever * np.abs(q - self._q_ref)).sum(axis=1)
-        need = bound < within_m
-        self._set_active(need)
-        pin.computeDistances(self.geom_model, self.geom_data)
-        idx = np.flatnonzero(need)
-        h = bound
-        if idx.size:
-            results = self.results
-            h[idx] = [results[k].min_distance for k in idx]
-            if q is not None:
+            elif idx.size:
                 self._h_ref[idx] = h[idx]
                 self._q_ref[idx] = q
         self.exact = need
-        self.exact_count = int(idx.size)
+        self.exact_count = self.n_pairs if idx is None else int(idx.size)
         return h
 
     def sphere_centres(self) -> np.ndarray:
@@ -220,30 +241,23 @@ class PairDistances:
             return np.zeros((0, self.model.nv))
         results = self.results
         n = len(pairs)
-        # Witness point 2 is p1 + h n (also in penetration, where h < 0).
+        # Rows [n, p_1] of coal's normal and witness point 1, then [n, p_1 x n]: the row that
+        # maps a world joint twist to the approach of the witness points. It is the same for
+        # both points (p_2 = p_1 + h n and n x n = 0), so body 2 adds it, body 1 subtracts it.
         W = np.concatenate(
-            [
-                a
-                for r in map(results.__getitem__, pairs)
-                for a in (r.normal, r.getNearestPoint1(), (r.min_distance,))
-            ]
-        ).reshape(n, 7)
-        N = W[:, :3]
+            [a for r in map(results.__getitem__, pairs) for a in (r.normal, r.getNearestPoint1())]
+        ).reshape(n, 6)
+        N, P = W[:, :3], W[:, 3:]
         if float((N * N).sum(axis=1).min()) < _ZERO_NORMAL**2:
-            N = N.copy()
             for row in np.flatnonzero((N * N).sum(axis=1) < _ZERO_NORMAL**2):
                 N[row] = self.core_direction(int(pairs[row]))
                 self.fallback_normals += 1
-        P = np.empty((n, 2, 3))
-        P[:, 0] = W[:, 3:6]
-        P[:, 1] = W[:, 3:6] + W[:, 6:7] * N
-        # [n, p x n] of each witness point: the row that maps a joint twist to dh/dt.
-        Nb = N[:, None, :]
-        C = P[..., _I1] * Nb[..., _I2] - P[..., _I2] * Nb[..., _I1]
-        J = data.J
-        A = N @ J[:3]
-        CJ = C.reshape(2 * n, 3) @ J[3:]
-        return (A + CJ[1::2]) * self.only2[pairs] - (A + CJ[0::2]) * self.only1[pairs]
+        if self.kernels:
+            G = np.empty((n, self.model.nv))
+            kernels.gradient_rows(W, data.J, self.side[pairs], G)
+            return G
+        W[:, 3:] = P[:, _I1] * N[:, _I2] - P[:, _I2] * N[:, _I1]
+        return (W @ data.J) * self.side[pairs]
 
     def core_direction(self, pair: int) -> np.ndarray:
         """Unit direction from body 1 to body 2 of ``pair`` from the closest points of the two

@@ -77,6 +77,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from astro_teleop.common.robot_model import RobotModel
+from astro_teleop.services.ik_server.ik import kernels
 from astro_teleop.services.ik_server.ik.distances import PairDistances
 
 _RECOVERY_GAIN_PER_S = 20.0
@@ -121,6 +122,10 @@ class SelfCollisionSafety:
         self.v_rec = np.minimum(robot.config.ik.recovery_speed_rad_s, robot.v_max)
         self.recovery_weight = cfg.recovery_weight
         self.empty = SafetyRows(np.zeros(0, dtype=np.intp), np.zeros((0, robot.nv)), np.zeros(0))
+        self.kernels = kernels.ENABLED_BY_DEFAULT
+        """Whether :meth:`broad_phase` and :meth:`rows` run their compiled kernels."""
+        self.broad_phase_on = True
+        """False: :meth:`broad_phase` asks for every pair's exact distance (an ablation)."""
 
     def reach_m(self, lb: np.ndarray, ub: np.ndarray, dt_s: float) -> np.ndarray:
         """Per pair, a bound [m] on ``|g| T``: the most the linearised distance closes during
@@ -151,6 +156,29 @@ class SelfCollisionSafety:
         step = self.pairs.lever @ (v * dt_s)
         return np.maximum(reach, activation_m) + step + 1e-4
 
+    def broad_phase(
+        self, activation_m: float, lb: np.ndarray, ub: np.ndarray, dt_s: float, q: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """This step's ``(reach [m], bound [m], need)`` per pair: :meth:`reach_m`, the bound
+        carried from the pair's last exact distance (:meth:`PairDistances.carried_bound`),
+        and whether that bound is below :meth:`broad_phase_m` (then the pair needs coal's
+        exact distance: :meth:`PairDistances.exact_where`)."""
+        pairs = self.pairs
+        if self.kernels:
+            n = pairs.n_pairs
+            reach, bound, need = np.empty(n), np.empty(n), np.empty(n, dtype=np.bool_)
+            kernels.broad_phase(
+                lb, ub, dt_s, self.a_max, pairs.lever, self.floor_m, self.gain,
+                activation_m, pairs._h_ref, pairs._q_ref, q, reach, bound, need,
+            )  # fmt: skip
+        else:
+            reach = self.reach_m(lb, ub, dt_s)
+            bound = pairs.carried_bound(q)
+            need = bound < self.broad_phase_m(activation_m, lb, ub, dt_s, reach)
+        if not self.broad_phase_on:
+            need[:] = True
+        return reach, bound, need
+
     def within_reach(
         self,
         h: np.ndarray,
@@ -180,6 +208,16 @@ class SelfCollisionSafety:
         bounds ``[lb, ub]`` [rad/s]; rows no ``x`` in the bounds can violate are dropped."""
         if pairs.size == 0:
             return self.empty
+        if self.kernels:
+            A = np.empty(G.shape)
+            b = np.empty(pairs.size)
+            kept = kernels.safety_rows(
+                G, h, lb, ub, dt_s, self.a_max, self.floor_m, self.gain,
+                self.separation_speed_m_s, A, b,
+            )  # fmt: skip
+            if kept.size == 0:
+                return self.empty
+            return SafetyRows(pairs[kept], A[: kept.size], b[: kept.size])
         # Cheap pre-filter with the exact gradients: C(x) >= gamma (h - h_s) - |G| T.
         v = np.maximum(np.abs(lb), np.abs(ub))
         travel = v * (2.0 * dt_s) + v * v / (2.0 * self.a_max)

@@ -46,6 +46,7 @@ import piqp
 import qpsolvers
 
 from astro_teleop.common.robot_model import RobotModel
+from astro_teleop.services.ik_server.ik import kernels as ik_kernels
 from astro_teleop.services.ik_server.ik.barriers import SelfCollisionBarrier
 from astro_teleop.services.ik_server.ik.damping import joint_set_damping, task_energies
 from astro_teleop.services.ik_server.ik.distances import PairDistances
@@ -139,6 +140,8 @@ class TeleopIk:
         robot: the loaded robot (its config holds tasks, joint sets, barrier and safety
             parameters; ``robot.a_max`` the acceleration limits).
         dt_s: default control period [s] (used for the bounds, the safety rows, integration).
+        kernels: run the hot path's compiled kernels (:mod:`.kernels`; default: on unless
+            ``ASTRO_TELEOP_IK_KERNELS=0``); False runs the numpy reference of each.
 
     Attributes:
         tasks: task name -> task, from the robot config.
@@ -151,7 +154,9 @@ class TeleopIk:
     instance per thread.
     """
 
-    def __init__(self, robot: RobotModel, dt_s: float = 0.004) -> None:
+    def __init__(
+        self, robot: RobotModel, dt_s: float = 0.004, kernels: bool | None = None
+    ) -> None:
         if not dt_s > 0.0:
             raise ValueError(f"dt_s must be > 0, got {dt_s}")
         self.robot = robot
@@ -224,6 +229,20 @@ class TeleopIk:
             else np.zeros(0, dtype=np.intp)
         )
         self._task_selected = {n: t.selection > 0.0 for n, t in self.tasks.items()}
+        self._braking_share = 0.5
+        """``kappa`` of :func:`~.limits.task_braking_scale`: the share of the joints'
+        deceleration a task's braking counts on."""
+        self.kernels = ik_kernels.ENABLED_BY_DEFAULT if kernels is None else bool(kernels)
+
+    @property
+    def kernels(self) -> bool:
+        """Whether the step runs the compiled kernels (:mod:`.kernels`) or numpy."""
+        return self._kernels
+
+    @kernels.setter
+    def kernels(self, on: bool) -> None:
+        self._kernels = on
+        self.pairs.kernels = self.barrier.kernels = self.safety.kernels = on
 
     @property
     def pair_names(self) -> list[tuple[str, str]]:
@@ -267,6 +286,13 @@ class TeleopIk:
     def bounds(self, q: np.ndarray, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
         """Velocity bounds ``(lb, ub)`` [rad/s] of this step: position, velocity, recovery and
         acceleration limits (``limits``), from ``q`` [rad] and :attr:`qdot_prev`."""
+        if self._kernels:
+            lb, ub = np.empty(self.nv), np.empty(self.nv)
+            ik_kernels.joint_bounds(
+                np.asarray(q, dtype=float), self.q_lower, self.q_upper, self.v_max, self.recovery_speed_rad_s,
+                self.qdot_prev, self.a_max, float(dt_s), lb, ub,
+            )  # fmt: skip
+            return lb, ub
         lb, ub = velocity_bounds(
             q, self.q_lower, self.q_upper, self.v_max, dt_s, self.recovery_speed_rad_s
         )
@@ -286,7 +312,8 @@ class TeleopIk:
         raises on a failed solve.
         """
         t0 = time.perf_counter()
-        dt = self.dt_s if dt_s is None else dt_s
+        dt = self.dt_s if dt_s is None else float(dt_s)
+        q = np.asarray(q, dtype=float)
         for name in targets:
             if name not in self.tasks:
                 raise KeyError(f"unknown task {name!r}; valid tasks: {', '.join(self.tasks)}")
@@ -295,12 +322,8 @@ class TeleopIk:
         lb, ub = self.bounds(q, dt)
         involved |= (lb > 0.0) | (ub < 0.0)
 
-        reach_m = self.safety.reach_m(lb, ub, dt)
-        h = self.pairs.distances(
-            self.data,
-            self.safety.broad_phase_m(self.barrier.activation_m, lb, ub, dt, reach_m),
-            q,
-        )
+        reach_m, bound, need = self.safety.broad_phase(self.barrier.activation_m, lb, ub, dt, q)
+        h = self.pairs.exact_where(self.data, need, bound, q)
         contact = self.pairs.in_contact(h)
         near = self.barrier.active(h, contact)
         reach = self.safety.within_reach(h, reach_m, contact)
@@ -381,6 +404,15 @@ class TeleopIk:
             task.evaluate_into(q, data, M, e[rows], J[rows])
             involved |= self._task_selected[name]
             active_tasks.append(name)
+        if self._kernels:
+            P, c, sq = np.empty((nv, nv)), np.empty(nv), np.empty(self._m)
+            ik_kernels.task_qp(
+                e, J, w, self._selection, self._gains, self._group_starts,
+                self._group_limits, self._group_gains, self._task_start_rows,
+                self._task_selection, self.a_max, self.damping_bias,
+                self.damping_error_gain, self._braking_share, P, c, sq,
+            )  # fmt: skip
+            return P, c, involved, sq, active_tasks
         JS = J * self._selection
         sq = e * e
         if self._m:
@@ -388,7 +420,13 @@ class TeleopIk:
             scale = np.minimum(1.0, self._group_limits / np.maximum(group_norm, 1e-300))
             e_sat = e * scale[self._row_group]
             brake = task_braking_scale(
-                JS, e_sat, group_norm, self._group_starts, self._group_gains, self.a_max
+                JS,
+                e_sat,
+                group_norm,
+                self._group_starts,
+                self._group_gains,
+                self.a_max,
+                self._braking_share,
             )[self._row_group]
         else:
             e_sat, brake = e, np.ones(0)
