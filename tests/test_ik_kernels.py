@@ -81,6 +81,8 @@ def test_each_stage_matches_numpy(robot: RobotModel) -> None:
         h_k = fast.pairs.exact_where(fast.data, need_k, bound_k, q)
         np.testing.assert_allclose(h_k, h, **TOL)
         checked["skipped_pairs"] += int((~need).sum())
+        for a, b in zip(fast._classify_pairs(h, reach), ref._classify_pairs(h, reach), strict=True):
+            assert np.array_equal(a, b)
         # Gradients, barrier terms and safety rows of the pairs that need them.
         contact = ref.pairs.in_contact(h)
         idx = np.union1d(ref.barrier.active(h, contact), ref.safety.within_reach(h, reach, contact))

@@ -19,6 +19,7 @@ from hypothesis import strategies as st
 from astro_teleop.common.config import ConfigError
 from astro_teleop.common.robot_model import RobotModel, builtin_robot_config, load_robot
 from astro_teleop.services.ik_server.ik import TeleopIk, solve_qp
+from astro_teleop.services.ik_server.ik import solver as solver_module
 from astro_teleop.services.ik_server.ik.safety import SelfCollisionSafety
 
 DT = 0.004
@@ -173,7 +174,9 @@ def test_zero_normal_falls_back_to_a_separating_direction(tmp_path: Path) -> Non
     assert ik.pair_distances(q)[pair] > 0.0
 
 
-def test_no_task_weight_overpowers_the_rows(ik_astro: RobotModel) -> None:
+def test_no_task_weight_overpowers_the_rows(
+    ik_astro: RobotModel, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """Hand targets inside the torso with every task weight times 10^4: no pair goes below
     the floor, and the slack is exact: it is nonzero only in steps whose hard constraint
     (rows and bounds, without slack) has no solution."""
@@ -184,13 +187,15 @@ def test_no_task_weight_overpowers_the_rows(ik_astro: RobotModel) -> None:
     )
     ik = TeleopIk(dataclasses.replace(ik_astro, config=heavy))
     qp: dict[str, np.ndarray] = {}
-    solve_with_rows = ik._solve_with_rows
 
-    def capture(P_r, c_r, lb_r, ub_r, A_r, b, rows):  # type: ignore[no-untyped-def]
-        qp.update(lb=lb_r, ub=ub_r, A=A_r, b=b)
-        return solve_with_rows(P_r, c_r, lb_r, ub_r, A_r, b, rows)
+    def capture(P, c, lb, ub, G=None, h=None, backend="piqp_dense"):  # type: ignore[no-untyped-def]
+        # With rows, z = (x, s) and G = [-A, -I]: keep the rows and bounds on x alone.
+        if G is not None:
+            n = P.shape[0] - G.shape[0]
+            qp.update(lb=lb[:n], ub=ub[:n], A=-G[:, :n], b=-h)
+        return solve_qp(P, c, lb, ub, G, h, backend)
 
-    ik._solve_with_rows = capture  # type: ignore[method-assign]
+    monkeypatch.setattr(solver_module, "solve_qp", capture)
     q = ik_astro.q_neutral.copy()
     targets = ik.task_poses(q)
     for name in ("left_hand", "right_hand"):

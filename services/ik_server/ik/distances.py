@@ -121,6 +121,8 @@ class PairDistances:
         self.exact = np.ones(self.n_pairs, dtype=bool)
         self.exact_count = self.n_pairs
         self._all_active = True
+        self._active: np.ndarray | None = None
+        """The mask of pairs last activated in pinocchio (None: all, from construction)."""
         self._mask = np.zeros((len(objects), len(objects)), dtype=bool)
         self._centres: np.ndarray | None = None
         self._h_ref = np.full(self.n_pairs, -np.inf)
@@ -213,7 +215,11 @@ class PairDistances:
         return gap - self.sphere_radius[self.first] - self.sphere_radius[self.second]
 
     def _set_active(self, need: np.ndarray) -> None:
-        """Activate exactly the pairs of mask ``need`` in pinocchio's collision-pair mask."""
+        """Activate exactly the pairs of mask ``need`` in pinocchio's collision-pair mask
+        (nothing to do when it is the mask already set, as from one step to the next)."""
+        if self._active is not None and np.array_equal(need, self._active):
+            return
+        self._active = need.copy()
         mask = self._mask
         mask[:] = False
         mask[self.first[need], self.second[need]] = True

@@ -36,7 +36,7 @@ import math
 import os
 
 import numpy as np
-from numba import boolean, float64, intp, njit, void
+from numba import boolean, float64, intp, njit, types, void
 
 ENABLED_BY_DEFAULT = os.environ.get("ASTRO_TELEOP_IK_KERNELS", "1") != "0"
 """Whether a new ``TeleopIk`` uses the kernels (``ASTRO_TELEOP_IK_KERNELS=0``: numpy)."""
@@ -339,3 +339,119 @@ def safety_rows(
         kept[n_kept] = i
         n_kept += 1
     return kept[:n_kept]
+
+
+_CLASSIFY = types.Tuple((_I1, _I1, _I1, _I1, _I1))(_F1, _F1, _I1, _F, _F, _F, _B1)
+
+
+@njit(_CLASSIFY, **_JIT)
+def classify_pairs(
+    h: np.ndarray,
+    reach: np.ndarray,
+    body_pair: np.ndarray,
+    activation_m: float,
+    floor_m: float,
+    gain: float,
+    contact: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Which pairs need what this step, from their distances ``h`` [m] and ``reach`` [m], as
+    ``PairDistances.in_contact``, ``SelfCollisionBarrier.active`` and
+    ``SelfCollisionSafety.within_reach``: writes ``contact`` (the pair's bodies touch) in
+    place and returns ``(near, near_slot, within, within_slot, needed)``: the barrier's pairs,
+    the safety layer's, both sorted, their union ``needed``, and each one's position in it."""
+    n = h.size
+    touching = np.zeros(body_pair.max() + 1 if n else 0, dtype=np.bool_)
+    for p in range(n):
+        if h[p] < 0.0:
+            touching[body_pair[p]] = True
+    near = np.empty(n, dtype=np.intp)
+    near_slot = np.empty(n, dtype=np.intp)
+    within = np.empty(n, dtype=np.intp)
+    within_slot = np.empty(n, dtype=np.intp)
+    needed = np.empty(n, dtype=np.intp)
+    n_near = n_within = n_needed = 0
+    for p in range(n):
+        contact[p] = touching[body_pair[p]]
+        if contact[p]:
+            continue
+        is_near = h[p] < activation_m
+        is_within = gain * (h[p] - floor_m) < reach[p] + 1e-9
+        if not (is_near or is_within):
+            continue
+        if is_near:
+            near[n_near] = p
+            near_slot[n_near] = n_needed
+            n_near += 1
+        if is_within:
+            within[n_within] = p
+            within_slot[n_within] = n_needed
+            n_within += 1
+        needed[n_needed] = p
+        n_needed += 1
+    return (
+        near[:n_near],
+        near_slot[:n_near],
+        within[:n_within],
+        within_slot[:n_within],
+        needed[:n_needed],
+    )
+
+
+_REDUCED_QP = types.Tuple((_F2, _F1, _F1, _F1, _F2, _F1, types.boolean))(
+    _F2, _F1, _F1, _F1, _I1, _F2, _F1, _F, _F
+)
+
+
+@njit(_REDUCED_QP, **_JIT)
+def reduced_qp(
+    P: np.ndarray,
+    c: np.ndarray,
+    lb: np.ndarray,
+    ub: np.ndarray,
+    idx: np.ndarray,
+    A: np.ndarray,
+    b: np.ndarray,
+    penalty_factor: float,
+    slack_curvature: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
+    """The QP over the involved velocities ``idx`` and one slack per safety row, as
+    ``TeleopIk._solve`` / ``_solve_with_rows`` with ``SelfCollisionSafety.slack_weights``:
+    ``(P_z, c_z, lb_z, ub_z, G_z, h_z, finite)`` of ``min 1/2 z^T P_z z + c_z^T z`` s.t.
+    ``G_z z <= h_z``, ``lb_z <= z <= ub_z``, with ``z = (x[idx], s)``, rows
+    ``-A x - s <= -b``, ``s >= 0`` at cost ``rho s``. ``P_z`` and ``G_z`` are column-major
+    (piqp's layout); ``finite`` is False if ``P`` or ``c`` hold a non-finite value."""
+    n, m = idx.size, b.size
+    P_t = np.zeros((n + m, n + m))  # P_z^T, filled row-major: P_z is its column-major view
+    c_z = np.empty(n + m)
+    lb_z = np.empty(n + m)
+    ub_z = np.empty(n + m)
+    total = 0.0
+    for i in range(n):
+        c_z[i] = c[idx[i]]
+        lb_z[i] = lb[idx[i]]
+        ub_z[i] = ub[idx[i]]
+        total += c_z[i]
+        for k in range(n):
+            P_t[k, i] = P[idx[i], idx[k]]
+            total += P_t[k, i]
+    G_t = np.zeros((n + m, m))  # G_z^T
+    h_z = np.empty(m)
+    if m:
+        c_sq, p_sq, x_sq = 0.0, 0.0, 0.0
+        for i in range(n):
+            c_sq += c_z[i] * c_z[i]
+            v = max(abs(lb_z[i]), abs(ub_z[i]))
+            x_sq += v * v
+            for k in range(n):
+                p_sq += P_t[k, i] * P_t[k, i]
+        rho = penalty_factor * max(math.sqrt(c_sq) + math.sqrt(p_sq) * math.sqrt(x_sq), 1.0)
+        for j in range(m):
+            P_t[n + j, n + j] = 2.0 * slack_curvature
+            c_z[n + j] = rho
+            lb_z[n + j] = 0.0
+            ub_z[n + j] = np.inf
+            for i in range(n):
+                G_t[i, j] = -A[j, idx[i]]
+            G_t[n + j, j] = -1.0
+            h_z[j] = -b[j]
+    return P_t.T, c_z, lb_z, ub_z, G_t.T, h_z, math.isfinite(total)

@@ -154,9 +154,7 @@ class TeleopIk:
     instance per thread.
     """
 
-    def __init__(
-        self, robot: RobotModel, dt_s: float = 0.004, kernels: bool | None = None
-    ) -> None:
+    def __init__(self, robot: RobotModel, dt_s: float = 0.004, kernels: bool | None = None) -> None:
         if not dt_s > 0.0:
             raise ValueError(f"dt_s must be > 0, got {dt_s}")
         self.robot = robot
@@ -229,6 +227,7 @@ class TeleopIk:
             else np.zeros(0, dtype=np.intp)
         )
         self._task_selected = {n: t.selection > 0.0 for n, t in self.tasks.items()}
+        self._task_index = {name: i for i, name in enumerate(self.tasks)}
         self._braking_share = 0.5
         """``kappa`` of :func:`~.limits.task_braking_scale`: the share of the joints'
         deceleration a task's braking counts on."""
@@ -289,8 +288,8 @@ class TeleopIk:
         if self._kernels:
             lb, ub = np.empty(self.nv), np.empty(self.nv)
             ik_kernels.joint_bounds(
-                np.asarray(q, dtype=float), self.q_lower, self.q_upper, self.v_max, self.recovery_speed_rad_s,
-                self.qdot_prev, self.a_max, float(dt_s), lb, ub,
+                np.asarray(q, dtype=float), self.q_lower, self.q_upper, self.v_max,
+                self.recovery_speed_rad_s, self.qdot_prev, self.a_max, float(dt_s), lb, ub,
             )  # fmt: skip
             return lb, ub
         lb, ub = velocity_bounds(
@@ -324,26 +323,19 @@ class TeleopIk:
 
         reach_m, bound, need = self.safety.broad_phase(self.barrier.activation_m, lb, ub, dt, q)
         h = self.pairs.exact_where(self.data, need, bound, q)
-        contact = self.pairs.in_contact(h)
-        near = self.barrier.active(h, contact)
-        reach = self.safety.within_reach(h, reach_m, contact)
-        needed = np.zeros(h.size, dtype=bool)
-        needed[near] = True
-        needed[reach] = True
+        contact, near, near_slot, reach, reach_slot, needed = self._classify_pairs(h, reach_m)
         rows = self.safety.empty
-        if near.size or reach.size:
-            needed_idx = np.flatnonzero(needed)
-            G_all = self.pairs.gradients(self.data, needed_idx)
-            slot = np.cumsum(needed) - 1
+        if needed.size:
+            G_all = self.pairs.gradients(self.data, needed)
             if near.size:
                 _, G_near, P_bar, c_bar = self.barrier.qp_terms(
-                    self.data, h, G_all[slot[near]], contact
+                    self.data, h, G_all[near_slot], contact
                 )
                 involved |= G_near.any(axis=0)
                 P += P_bar
                 c += c_bar
             if reach.size:
-                rows = self.safety.rows(reach, h[reach], G_all[slot[reach]], lb, ub, dt)
+                rows = self.safety.rows(reach, h[reach], G_all[reach_slot], lb, ub, dt)
                 if rows.size:
                     involved |= rows.A.any(axis=0)
         if contact.any():
@@ -358,9 +350,9 @@ class TeleopIk:
 
         task_errors = {}
         if active_tasks:
-            norms = np.sqrt(np.add.reduceat(sq, self._task_start_rows))
-            names = list(self.tasks)
-            task_errors = {n: float(norms[names.index(n)]) for n in active_tasks}
+            norms = np.sqrt(np.add.reduceat(sq, self._task_start_rows)).tolist()
+            index = self._task_index
+            task_errors = {n: norms[index[n]] for n in active_tasks}
         pair_names = self.pairs.pair_names
         return IkStep(
             q_next=q_next,
@@ -375,6 +367,34 @@ class TeleopIk:
                 (*pair_names[i], float(v)) for i, v in zip(rows.pairs, slack, strict=True)
             ],
             max_slack_m_s=float(slack.max()) if slack.size else 0.0,
+        )
+
+    def _classify_pairs(
+        self, h: np.ndarray, reach_m: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(contact mask, near, near_slot, within, within_slot, needed)`` of this step's
+        distances ``h`` and reach [m]: bodies in contact (:meth:`PairDistances.in_contact`),
+        the barrier's pairs (:meth:`SelfCollisionBarrier.active`), the safety layer's
+        (:meth:`SelfCollisionSafety.within_reach`), their sorted union (the pairs that need a
+        gradient), and the rows of ``near`` and ``within`` in it."""
+        if self._kernels:
+            contact = np.empty(h.size, dtype=bool)
+            out = ik_kernels.classify_pairs(
+                h, reach_m, self.pairs.body_pair, self.barrier.activation_m,
+                self.safety.floor_m, self.safety.gain, contact,
+            )  # fmt: skip
+            return (contact, *out)
+        contact = self.pairs.in_contact(h)
+        near = self.barrier.active(h, contact)
+        within = self.safety.within_reach(h, reach_m, contact)
+        needed = np.union1d(near, within)
+        return (
+            contact,
+            near,
+            np.searchsorted(needed, near),
+            within,
+            np.searchsorted(needed, within),
+            needed,
         )
 
     def _task_terms(
@@ -460,6 +480,15 @@ class TeleopIk:
         idx = np.flatnonzero(involved)
         if idx.size == 0:
             return qdot, slack, True
+        if self._kernels:
+            P_z, c_z, lb_z, ub_z, G_z, h_z, finite = ik_kernels.reduced_qp(
+                P, c, lb, ub, idx, rows.A, rows.b, self.safety.penalty_factor, _SLACK_CURVATURE
+            )
+            x = None
+            if finite:
+                G, h = (G_z, h_z) if rows.size else (None, None)
+                x = solve_qp(P_z, c_z, lb_z, ub_z, G, h, backend=self.backend)
+            return self._result(x, idx, lb, ub, lb_z[: idx.size], ub_z[: idx.size], rows.size)
         if idx.size < nv:
             P_r = P.take(idx, 0).take(idx, 1)
             c_r, lb_r, ub_r = c[idx], lb[idx], ub[idx]
@@ -471,14 +500,29 @@ class TeleopIk:
                 x = self._solve_with_rows(P_r, c_r, lb_r, ub_r, rows.A[:, idx], rows.b, rows)
             else:
                 x = solve_qp(np.asfortranarray(P_r), c_r, lb_r, ub_r, backend=self.backend)
+        return self._result(x, idx, lb, ub, lb_r, ub_r, rows.size)
+
+    def _result(
+        self,
+        x: np.ndarray | None,
+        idx: np.ndarray,
+        lb: np.ndarray,
+        ub: np.ndarray,
+        lb_r: np.ndarray,
+        ub_r: np.ndarray,
+        n_rows: int,
+    ) -> tuple[np.ndarray, np.ndarray, bool]:
+        """``(qdot, slack, ok)`` from the solution ``x`` over the involved velocities ``idx``
+        (then the slacks), clipped to the bounds; a missing or non-finite ``x`` counts as a
+        failure and brakes (the point of the bounds nearest to zero)."""
+        qdot = np.zeros(self.nv)
         if x is None or not math.isfinite(float(x.sum())):
             self.failures += 1
             if self.failures == 1 or self.failures % 1000 == 0:
                 _log.warning("IK solve failed (%d failures so far); braking", self.failures)
-            return np.clip(qdot, lb, ub), slack, False
+            return np.clip(qdot, lb, ub), np.zeros(n_rows), False
         qdot[idx] = np.minimum(np.maximum(x[: idx.size], lb_r), ub_r)
-        slack = np.maximum(x[idx.size :], 0.0)
-        return qdot, slack, True
+        return qdot, np.maximum(x[idx.size :], 0.0), True
 
     def _solve_with_rows(
         self,
