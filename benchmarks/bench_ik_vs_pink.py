@@ -1,35 +1,44 @@
-"""Benchmark: astro-teleop's TeleopIk against pink on the same scripted teleop problem.
+"""Benchmark: astro-teleop's TeleopIk against pink, placo and mink on the same teleop problem.
 
 Same robot (the 17-DoF Astro model, all checked collision pairs of capsules and spheres),
-same tasks (both hands 6-D, head orientation, torso lean and yaw), same scripted target
-trajectory, same control period, each IK in closed loop on its own configuration. The script
-drives the left hand through the torso, the right hand into the head, both hands across the
-chest (swapped) and turns head and torso, so the self-collision barriers matter.
+same tasks (both hands 6-D, head orientation, torso lean and yaw, posture regularisation),
+same scripted target trajectory, same control period, each IK in closed loop on its own
+configuration. The script drives the left hand through the torso, the right hand into the head,
+both hands across the chest (swapped) and turns head and torso, so the self-collision
+constraints matter.
 
-pink (pin-pink, benchmark-only dependency) is configured as closely as it allows: FrameTasks
-for the hands, an orientation-only FrameTask for the head, a FrameTask on the head frame with
-position cost on x only (lean) and one on the torso with orientation cost on z only (yaw),
-a small PostureTask (regularisation), ConfigurationLimit, VelocityLimit and a
+Part 1, the references (``benchmarks/ik_refs``): every solver, ours included, runs in a worker
+process of its own (placo and mink each in a private venv built on demand from PyPI, since
+they pin their own pinocchio / MuJoCo; pink and ours in this one) and is driven through the
+same msgpack protocol, in two modes: warm blocks of ``--block-steps`` steps run closed loop
+inside the worker, and lock-step (one request per step with the measured ``q``), the solvers
+taking turns block by block and step by step so that all see the same machine load. Each
+worker times its solver step alone. One pinocchio + coal scorer checks every trajectory:
+minimum signed distance, joint-limit and velocity-limit excess, acceleration, mean
+palm-to-target distance, failed solves. A reference whose venv cannot be built (no network)
+is skipped with the reason. How each reference is configured: ``docs/ik.md`` ("References:
+placo, mink, pink") and each worker's docstring.
+
+Part 2, in process (``--no-in-process`` skips it): TeleopIk and pink as before, interleaved
+step by step in this process, their commands also fed, as the IK server sends them
+(``position_rad = q_next``, ``velocity_rad_s = qdot``), through the bridge's
+``MotionLimiter`` with the robot's limits: the *executed* reference is what the robot does.
+It reports its minimum signed distance, the largest commanded acceleration, and how far the
+executed reference left the commanded path. A third run, TeleopIk with its safety rows
+switched off (an ablation), gives the step time the safety layer costs. pink there is set up
+by :func:`make_pink`: FrameTasks for the hands, an orientation-only FrameTask for the head, a
+FrameTask on the head frame with position cost on x only (lean) and one on the torso with
+orientation cost on z only (yaw), a small PostureTask, ConfigurationLimit, VelocityLimit and a
 SelfCollisionBarrier over all checked pairs, solver piqp. Differences pink cannot express:
 its tasks move all joints (no per-task joint sets), its costs are in the frame's local axes,
 its barrier is a CBF inequality rather than a cost.
 
-Both IKs' commands are also fed, as the IK server sends them (``position_rad = q_next``,
-``velocity_rad_s = qdot``), through the bridge's ``MotionLimiter`` with the robot's limits:
-the *executed* reference is what the robot does. The benchmark reports its minimum signed
-distance, the largest commanded acceleration, and how far the executed reference left the
-commanded path. A third run, TeleopIk with its safety rows switched off (an ablation), gives
-the step time the safety layer costs; its distances show what the rows add.
-
-The runs are interleaved step by step so that all see the same machine load.
-
-Run:  python benchmarks/bench_ik_vs_pink.py [--steps 1500] [--dt 0.004] [--safety-margin-m 0.02]
-Prints side by side: per-step median and p99 [ms] and the ratios, the minimum signed distance
-of the commands and of the executed reference (same checked pairs), the mean palm-to-target
-distance (the clearance / reach trade-off), the largest commanded acceleration and reference
-deviation, the steps with safety rows and the largest slack, plus the 1-minute load average.
-``--safety-margin-m`` and ``--barrier-weight`` override TeleopIk's barrier for trade-off
-studies.
+Run:  python benchmarks/bench_ik_vs_pink.py [--refs pink,placo,mink] [--steps 1500]
+      [--block-steps 300] [--dt 0.004] [--safety-margin-m 0.02] [--no-in-process]
+Prints the references' table (step times of both modes and the ratios to ours, the scorer's
+checks), each solver's versions and configuration notes, then the in-process table, plus
+the 1-minute load average. ``--safety-margin-m`` and ``--barrier-weight`` override
+TeleopIk's barrier for trade-off studies (in both parts).
 """
 
 from __future__ import annotations
@@ -40,9 +49,13 @@ import math
 import os
 import time
 from collections.abc import Generator
+from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
+from ik_refs.client import WORKERS
+from ik_refs.compare import format_details, format_table, run_comparison
+from ik_refs.problem import world_targets
 
 from astro_teleop.common.robot_model import RobotModel, builtin_robot_config, load_robot
 from astro_teleop.services.ik_server.ik import TeleopIk
@@ -214,8 +227,24 @@ def pink_step(  # type: ignore[no-untyped-def]
         return None
 
 
-def run_pink(robot: RobotModel, steps: int, dt_s: float, period_s: float) -> Run:
-    """Closed-loop run of pink on the same problem, one step per ``next()``."""
+@dataclass
+class PinkSetup:
+    """pink configured on the benchmark's problem: what ``pink_step`` needs."""
+
+    configuration: object
+    """``pink.Configuration`` (with the robot's collision model and its own data)."""
+    tasks: dict
+    """Task name -> pink ``FrameTask``, keyed like the targets."""
+    posture: object
+    """``PostureTask`` towards the neutral posture (regularisation)."""
+    limits: list
+    """``ConfigurationLimit`` and ``VelocityLimit``."""
+    barrier: object
+    """``SelfCollisionBarrier`` over all checked pairs."""
+
+
+def make_pink(robot: RobotModel, dt_s: float) -> PinkSetup:
+    """pink set up as closely to TeleopIk's problem as it allows (see the module docstring)."""
     import pink
     from pink.barriers import SelfCollisionBarrier
     from pink.limits import ConfigurationLimit, VelocityLimit
@@ -225,13 +254,13 @@ def run_pink(robot: RobotModel, steps: int, dt_s: float, period_s: float) -> Run
     model = robot.model
     geom_model = robot.collision_model
     geom_data = pin.GeometryData(geom_model)
-    q = robot.q_neutral.copy()
     configuration = pink.Configuration(
-        model, model.createData(), q, collision_model=geom_model, collision_data=geom_data
+        model,
+        model.createData(),
+        robot.q_neutral.copy(),
+        collision_model=geom_model,
+        collision_data=geom_data,
     )
-    ik = TeleopIk(robot, dt_s=dt_s)  # only for the shared targets and distance metric
-    start = ik.task_poses(q)
-    base = robot.base_placement
 
     def frame_task(name: str, position_cost: object, orientation_cost: object) -> FrameTask:
         task_cfg = cfg.tasks[name]
@@ -255,18 +284,42 @@ def run_pink(robot: RobotModel, steps: int, dt_s: float, period_s: float) -> Run
     yaw = frame_task("torso_yaw", 0.0, [0.0, 0.0, math.sqrt(cfg.tasks["torso_yaw"].weight)])
     posture = PostureTask(cost=1e-3)
     posture.set_target(robot.q_neutral)
-    tasks = {**hands, "head": head, "torso_pitch": lean, "torso_yaw": yaw}
     # pink's default CBF gain (1.0): with gain 1 / horizon_s (20 /s, our look-ahead) its QP
     # was infeasible in most steps of this script and the robot ended in collision.
     barrier = SelfCollisionBarrier(n_collision_pairs=len(geom_model.collisionPairs), d_min=0.0)
-    limits = [ConfigurationLimit(model), VelocityLimit(model, robot.v_max)]
+    return PinkSetup(
+        configuration=configuration,
+        tasks={**hands, "head": head, "torso_pitch": lean, "torso_yaw": yaw},
+        posture=posture,
+        limits=[ConfigurationLimit(model), VelocityLimit(model, robot.v_max)],
+        barrier=barrier,
+    )
+
+
+def run_pink(robot: RobotModel, steps: int, dt_s: float, period_s: float) -> Run:
+    """Closed-loop run of pink on the same problem, one step per ``next()``."""
+    model = robot.model
+    setup = make_pink(robot, dt_s)
+    q = robot.q_neutral.copy()
+    ik = TeleopIk(robot, dt_s=dt_s)  # only for the shared targets and distance metric
+    start = ik.task_poses(q)
+    base = robot.base_placement
     executed = Executed(robot, ik, dt_s)
     times, min_d, failures, hand_errors = [], math.inf, 0, []
     for k in range(steps):
         targets = scripted_targets(start, k * dt_s, period_s)
         t0 = time.perf_counter()
-        configuration.update(q)
-        velocity = pink_step(configuration, tasks, posture, limits, barrier, base, targets, dt_s)
+        setup.configuration.update(q)
+        velocity = pink_step(
+            setup.configuration,
+            setup.tasks,
+            setup.posture,
+            setup.limits,
+            setup.barrier,
+            base,
+            targets,
+            dt_s,
+        )
         if velocity is None:
             velocity = np.zeros(model.nv)  # same policy as TeleopIk: hold, count
             failures += 1
@@ -292,11 +345,69 @@ def _load_1min() -> float:
     return os.getloadavg()[0]
 
 
+def reference_targets(
+    robot: RobotModel, steps: int, dt_s: float, period_s: float
+) -> tuple[np.ndarray, list[str]]:
+    """``(steps, n_tasks, 4, 4)`` world-frame targets of the script, and the task names."""
+    start = TeleopIk(robot).task_poses(robot.q_neutral)
+    names = list(scripted_targets(start, 0.0, period_s))
+    targets = np.stack(
+        [
+            world_targets(robot.base_placement, scripted_targets(start, k * dt_s, period_s), names)
+            for k in range(steps)
+        ]
+    )
+    return targets, names
+
+
+def run_references(robot: RobotModel, args: argparse.Namespace, refs: list[str]) -> None:
+    """Part 1: ours and the references in their workers, interleaved; prints the tables."""
+    targets, names = reference_targets(robot, args.steps, args.dt, args.period)
+    options = {
+        key: float(value)
+        for key, value in (
+            ("safety_margin_m", args.safety_margin_m),
+            ("barrier_weight", args.barrier_weight),
+        )
+        if value is not None
+    }
+    print(
+        f"Part 1: references in worker processes ({', '.join(['ours', *refs])}), "
+        f"{args.steps} steps, warm blocks of {args.block_steps} and lock-step, interleaved"
+    )
+    comparison = run_comparison(
+        robot, ["ours", *refs], targets, names, args.dt, args.block_steps, options
+    )
+    print(
+        f"load average (1 min): {comparison.load_before:.2f} before, "
+        f"{comparison.load_after:.2f} after"
+    )
+    for line in format_table(comparison):
+        print(line)
+    for line in format_details(comparison):
+        print(line)
+
+
 def main() -> None:
+    references = [n for n in WORKERS if n != "ours"]
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=1500, help="control steps per IK")
     parser.add_argument("--dt", type=float, default=0.004, help="control period [s]")
     parser.add_argument("--period", type=float, default=6.0, help="script period [s]")
+    parser.add_argument(
+        "--refs",
+        default=",".join(references),
+        help=f"comma-separated references to compare with ours ({', '.join(references)}; "
+        "'' for none)",
+    )
+    parser.add_argument(
+        "--block-steps", type=int, default=300, help="steps per warm block (part 1)"
+    )
+    parser.add_argument(
+        "--no-in-process",
+        action="store_true",
+        help="skip part 2 (TeleopIk and pink in this process, with the bridge's limiter)",
+    )
     parser.add_argument(
         "--safety-margin-m",
         type=float,
@@ -310,6 +421,12 @@ def main() -> None:
         help="override collision.barrier.weight of TeleopIk [cost] (trade-off studies)",
     )
     args = parser.parse_args()
+    refs = [r.strip() for r in args.refs.split(",") if r.strip()]
+    unknown = [r for r in refs if r not in references]
+    if unknown:
+        parser.error(f"unknown references {unknown}; valid choices: {', '.join(references)}")
+    if args.steps < 1 or args.block_steps < 1:
+        parser.error("--steps and --block-steps must be >= 1")
     robot = load_robot(builtin_robot_config("astro"))
     col = robot.config.collision
     if args.safety_margin_m is not None:
@@ -324,6 +441,11 @@ def main() -> None:
         f" activation {col.activation_distance_m * 1e3:g} mm, look-ahead "
         f"{col.barrier.horizon_s * 1e3:g} ms"
     )
+    run_references(robot, args, refs)
+    if args.no_in_process:
+        return
+    print()
+    print("Part 2: TeleopIk and pink in this process, interleaved step by step")
     load_before = _load_1min()
     # Interleaved step by step, so all see the same machine load (these VMs are shared).
     runs = [
