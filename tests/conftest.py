@@ -8,6 +8,11 @@ import pytest
 
 from astro_teleop.common.robot_model import RobotModel, builtin_robot_config, load_robot
 
+# The IK's compiled kernels are built (or loaded from numba's cache) at import: doing it here,
+# once, before any test starts services, keeps a fresh checkout's ~8 s compile out of every
+# service's start-up timing.
+from astro_teleop.services.ik_server.ik import kernels as _ik_kernels  # noqa: F401
+
 IK_TEST_ROBOTS = Path(__file__).resolve().parent / "robots"
 
 

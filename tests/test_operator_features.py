@@ -449,7 +449,7 @@ def test_ik_diagnostics_report_solve_time_pairs_and_latency(stack: Stack) -> Non
         sub.undeclare()
     assert diag is not None, "the IK never reported a barrier pair in range"
     stages = {lat.stage for lat in diag.latencies}
-    assert {"ik_solve", "ik_step", "trackers->ik", "sensed->ik"} <= stages
+    assert {"ik_solve", "ik_step", "trackers->ik", "sensed->ik", "sensed->command"} <= stages
     assert diag.counters["ik_failures"] == 0 and diag.counters["steps"] > 0
     pairs = {k: v for k, v in diag.values.items() if k.startswith("pair:")}
     assert pairs and diag.values["active_pairs"] == len(pairs)

@@ -143,6 +143,7 @@ class IkServer:
         """Set when the robot's bridge went from ``following`` to anything else (a hold)."""
         self._robot_mode = ""
         self._last_tick_ns: int | None = None
+        self._commanded_tracker_seq: int | None = None
         self.latency = LatencyStats()
         self.counters = IkServerCounters()
         self.realtime: dict[str, str] = {}
@@ -287,6 +288,10 @@ class IkServer:
                 )
             )
             self.latency.add_ns("ik_step", t_start, t_done)
+            if frame is not None and fresh and self._commanded_tracker_seq != frame.header.seq:
+                # The first command from this frame: tracker sensed -> joint_command sent.
+                self._commanded_tracker_seq = frame.header.seq
+                self.latency.add_ns("sensed->command", origin, now_ns())
             now = time.monotonic()
             grasps = self._grasps(frame)
             if grasps is not None and (grasps != last_grasps or now >= next_grasp):
