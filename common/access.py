@@ -55,7 +55,10 @@ ACCESS_QUERY_TIMEOUT_S = 3.0
 
 @dataclass(frozen=True)
 class KeyAccess:
-    """One data key: its path under ``<prefix>/<robot>/``, message and who may put / read it."""
+    """One data key: its path under ``<prefix>/<robot>/``, message and who may put / read it.
+
+    A ``*`` segment is a family of keys, one per name (``camera/*``: ``camera/head``, ...);
+    the README shows it as ``<name>``."""
 
     path: str
     message: str
@@ -77,7 +80,10 @@ KEY_TABLE: tuple[KeyAccess, ...] = (
     KeyAccess(
         "grasp_command", "GraspCommand", ("ik",), ("bridge", "recorder"), "on change + 10 Hz"
     ),
-    KeyAccess("ik/preview", "IkPreview", ("ik",), ("preview", "recorder"), "30 Hz"),
+    KeyAccess("ik/preview", "IkPreview", ("ik",), ("operator", "preview", "recorder"), "30 Hz"),
+    KeyAccess(
+        "camera/*", "CameraFrame", ("bridge",), ("operator", "preview", "recorder"), "15-30 Hz"
+    ),
 )
 """The data keys. Besides these, every role puts ``<service>/diagnostics`` and declares the
 liveliness token ``alive/<service>`` of its own services, and reads every service's."""
@@ -179,7 +185,9 @@ class AccessGrant:
     subscriptions: tuple[str, ...]
 
     def may_put(self, keys: Keys, key: str) -> bool:
-        return key.removeprefix(f"{keys.root}/") in self.puts
+        """Whether ``key`` is one of the granted puts (which may hold ``*`` segments)."""
+        want = zenoh.KeyExpr(key)
+        return any(zenoh.KeyExpr(f"{keys.root}/{p}").includes(want) for p in self.puts)
 
 
 def serve_access(session: zenoh.Session, keys: Keys, virtual_trackers: bool) -> zenoh.Queryable:
@@ -229,7 +237,8 @@ def readme_table(prefix: str = "<prefix>/<robot>") -> list[str]:
         if k.path == "trackers":
             put += f" (`{VIRTUAL_TRACKERS_ROLE}` with virtual trackers)"
         read = " ".join(f"`{r}`" for r in k.subscribe)
-        rows.append(f"| `{prefix}/{k.path}` | `{k.message}` | {put} | {read} | {k.rate} |")
+        path = k.path.replace("*", "<name>")
+        rows.append(f"| `{prefix}/{path}` | `{k.message}` | {put} | {read} | {k.rate} |")
     rows.append(
         f"| `{prefix}/<service>/diagnostics` | `Diagnostics` | each service, its own | all | 2 Hz |"
     )

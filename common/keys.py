@@ -5,6 +5,7 @@
 ``<prefix>/<robot>/joint_command``     JointCommand   ik      -> bridge
 ``<prefix>/<robot>/grasp_command``     GraspCommand   ik      -> bridge
 ``<prefix>/<robot>/ik/preview``        IkPreview      ik      -> preview
+``<prefix>/<robot>/camera/<name>``     CameraFrame    bridge  -> gateway, preview, recorder
 ``<prefix>/<robot>/<service>/diagnostics``  Diagnostics  each service -> monitoring, preview
 ``<prefix>/<robot>/alive/<service>``   liveliness token of each running service
 
@@ -60,6 +61,18 @@ class Keys:
     @property
     def ik_preview(self) -> str:
         return f"{self.root}/ik/preview"
+
+    def camera(self, name: str) -> str:
+        """The JPEG frames of the robot's camera ``name`` (``head``...), one key per camera."""
+        if not _SEGMENT.match(name):
+            raise ValueError(
+                f"invalid camera name {name!r}: use letters, digits, '_' or '-' (one key segment)"
+            )
+        return f"{self.root}/camera/{name}"
+
+    @property
+    def all_cameras(self) -> str:
+        return f"{self.root}/camera/*"
 
     def diagnostics(self, service: str) -> str:
         return f"{self.root}/{service}/diagnostics"

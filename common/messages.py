@@ -7,9 +7,10 @@ with string keys. Two keys are always present:
 - ``"schema"``: the schema version, :data:`SCHEMA_VERSION`. A decoder rejects other versions.
 
 and the remaining keys are the dataclass fields below, with nested dataclasses as nested maps,
-lists as msgpack arrays, and floats as msgpack floats (ints are accepted where a float is
-expected). Every message starts with a :class:`Header`: a per-publisher sequence number and
-three timestamps that let each stage's latency be measured end to end.
+lists as msgpack arrays, ``bytes`` as msgpack ``bin``, and floats as msgpack floats (ints are
+accepted where a float is expected). Every message starts with a :class:`Header`: a
+per-publisher sequence number and three timestamps that let each stage's latency be measured
+end to end.
 
 Decoding is strict: unknown type, wrong schema, missing or unknown fields, wrong types,
 non-finite numbers or inconsistent array lengths raise :class:`MessageError`. Services drop and
@@ -53,6 +54,11 @@ JointSetName = Literal["left_arm", "right_arm", "head", "torso"]
 """The joint sets an operator engages (clutches in); which joints each holds is the robot's."""
 BridgeMode = Literal["following", "holding", "disconnected", "fault"]
 FrameName = Literal["robot_base"]
+ImageEncoding = Literal["jpeg"]
+MAX_IMAGE_SIDE_PX = 8192
+"""Images wider or taller than this are rejected (``image_size_invalid``) [px]."""
+JPEG_MAGIC = b"\xff\xd8\xff"
+"""Every JPEG starts with the SOI marker and the next marker's 0xFF."""
 
 
 class MessageError(ValueError):
@@ -373,11 +379,65 @@ class Diagnostics:
     leases: dict[str, str] = field(default_factory=dict)
 
 
-Message = TrackerFrame | JointState | JointCommand | GraspCommand | IkPreview | Diagnostics
+@dataclass
+class CameraFrame:
+    """Robot bridge -> operator, preview, recorder: one compressed image of a robot camera, at
+    the camera's rate (the simulator's head camera: 15-30 Hz). Key ``.../camera/<name>``.
+
+    Timestamps: ``header.stamp_ns`` **and** ``header.origin_ns`` are the image's capture time
+    (when the sensor exposed it, or the simulator took the robot state it rendered), not the
+    send time: image consumers align images by capture time (as ROS image stamps do). The
+    capture time in ms modulo 2^32 is also drawn into the image's top-left corner
+    (:mod:`astro_teleop.common.frame_stamp`), so a display can measure glass-to-glass latency.
+    The bridge reports capture -> sent as its ``camera_capture->sent`` latency.
+
+    Attributes:
+        name: the camera (``head``), as in the key.
+        width / height: image size [px], 1..8192 (``image_size_invalid``).
+        encoding: ``jpeg`` (baseline JFIF, what every browser decodes).
+        data: the encoded image (msgpack ``bin``); must start with the JPEG SOI marker
+            (``not_jpeg``).
+    """
+
+    TYPE: ClassVar[str] = "camera_frame"
+    header: Header
+    name: str
+    width: int
+    height: int
+    encoding: ImageEncoding = "jpeg"
+    data: bytes = b""
+
+    def _check_wire(self, path: str) -> None:
+        """A decoded frame's size is plausible and its data is a JPEG."""
+        for name in ("width", "height"):
+            v = getattr(self, name)
+            if not 1 <= v <= MAX_IMAGE_SIDE_PX:
+                raise MessageError(
+                    f"{path}.{name}".lstrip("."),
+                    f"{v} px is not in 1..{MAX_IMAGE_SIDE_PX}",
+                    "image_size_invalid",
+                )
+        if not self.data.startswith(JPEG_MAGIC):
+            raise MessageError(
+                f"{path}.data".lstrip("."), "data is not a JPEG (no SOI marker)", "not_jpeg"
+            )
+
+
+Message = (
+    TrackerFrame | JointState | JointCommand | GraspCommand | IkPreview | Diagnostics | CameraFrame
+)
 
 MESSAGE_TYPES: dict[str, type] = {
     cls.TYPE: cls
-    for cls in (TrackerFrame, JointState, JointCommand, GraspCommand, IkPreview, Diagnostics)
+    for cls in (
+        TrackerFrame,
+        JointState,
+        JointCommand,
+        GraspCommand,
+        IkPreview,
+        Diagnostics,
+        CameraFrame,
+    )
 }
 
 
@@ -399,7 +459,7 @@ def _spec(cls: type) -> tuple[tuple[str, Any], ...]:
     return spec
 
 
-_SCALARS = (float, int, str, bool, type(None))
+_SCALARS = (float, int, str, bool, bytes, type(None))
 
 
 def _to_wire(obj: Any) -> Any:
@@ -467,6 +527,14 @@ def _check(value: Any, hint: Any, path: str) -> Any:
     if hint is str:
         if not isinstance(value, str):
             raise MessageError(path, f"expected a string, got {type(value).__name__}", "wrong_type")
+        return value
+    if hint is bytes:
+        if type(value) is not bytes:
+            raise MessageError(
+                path,
+                f"expected binary data (msgpack bin), got {type(value).__name__}",
+                "wrong_type",
+            )
         return value
     origin = get_origin(hint)
     if origin is Literal:

@@ -470,6 +470,11 @@ class Publisher:
             return
         self._pub.put(encode(msg))
 
+    @property
+    def matching(self) -> bool:
+        """Whether a subscriber on this key is known (Zenoh's matching status)."""
+        return bool(self._pub.matching_status.matching)
+
     def undeclare(self) -> None:
         self._pub.undeclare()
 

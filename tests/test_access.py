@@ -7,7 +7,13 @@ from pathlib import Path
 
 import pytest
 
-from astro_teleop.common.access import KEY_TABLE, puts, readme_table, router_acl
+from astro_teleop.common.access import (
+    KEY_TABLE,
+    AccessGrant,
+    puts,
+    readme_table,
+    router_acl,
+)
 from astro_teleop.common.config import ConfigError
 from astro_teleop.common.keys import Keys
 from astro_teleop.common.pki import ROLES
@@ -57,6 +63,7 @@ def test_the_acl_denies_by_default_and_grants_each_role_only_its_puts() -> None:
     }
     assert _rules(acl, "bridge", "put", "ingress") == {
         f"{root}/joint_state",
+        f"{root}/camera/*",
         f"{root}/bridge/diagnostics",
     }
     assert _rules(acl, "preview", "put", "ingress") == {f"{root}/preview/diagnostics"}
@@ -71,6 +78,23 @@ def test_the_acl_denies_by_default_and_grants_each_role_only_its_puts() -> None:
             role == "recorder"
         )
     assert _rules(acl, "recorder", "declare_subscriber", "ingress") == {f"{root}/**"}
+
+
+def test_a_key_family_grants_each_of_its_keys_and_nothing_else() -> None:
+    """``camera/*`` in the table: the bridge may put every camera's key, nobody else any."""
+    keys = Keys()
+    bridge = AccessGrant("bridge", tuple(puts("bridge")), ())
+    assert bridge.may_put(keys, keys.camera("head")) and bridge.may_put(keys, keys.camera("left"))
+    assert bridge.may_put(keys, keys.joint_state)
+    assert not bridge.may_put(keys, keys.trackers)
+    assert not bridge.may_put(keys, f"{keys.root}/camera/head/extra")
+    for role in ("operator", "ik", "preview", "recorder"):
+        grant = AccessGrant(role, tuple(puts(role, virtual_trackers=True)), ())
+        assert not grant.may_put(keys, keys.camera("head")), role
+    acl = router_acl(keys, NAMES)
+    for role in ("operator", "preview"):
+        assert f"{keys.root}/camera/*" in _rules(acl, role, "put", "egress"), role
+    assert f"{keys.root}/camera/*" not in _rules(acl, "ik", "put", "egress")
 
 
 def test_virtual_trackers_let_only_the_preview_put_trackers() -> None:

@@ -111,6 +111,15 @@ def any_message(draw: st.DrawFn) -> object:
             near_pairs=[m.PairDistance(a="a", b="b", distance_m=draw(finite))],
             operator=draw(operator),
         )
+    if kind == "camera_frame":
+        return m.CameraFrame(
+            header=h,
+            name=draw(names),
+            width=draw(st.integers(1, m.MAX_IMAGE_SIDE_PX)),
+            height=draw(st.integers(1, m.MAX_IMAGE_SIDE_PX)),
+            data=m.JPEG_MAGIC + draw(st.binary(max_size=64)),
+        )
+    assert kind == "diagnostics", kind
     return m.Diagnostics(
         header=h,
         service="ik",
@@ -291,7 +300,47 @@ def _minimal(cls: type) -> object:
         kwargs |= {"names": [], "position_rad": []}
     if cls is m.GraspCommand:
         kwargs["grasps"] = []
+    if cls is m.CameraFrame:
+        kwargs |= {"name": "head", "width": 2, "height": 1, "data": m.JPEG_MAGIC}
     return cls(**kwargs)
+
+
+def _camera_frame() -> m.CameraFrame:
+    return m.CameraFrame(
+        header=m.Header(seq=1, stamp_ns=5, origin_ns=5, source="bridge/0", run_id=2),
+        name="head",
+        width=640,
+        height=480,
+        data=m.JPEG_MAGIC + bytes(range(256)) * 200,
+    )
+
+
+def test_a_camera_frame_s_image_travels_as_msgpack_bin() -> None:
+    msg = _camera_frame()
+    payload = m.encode(msg)
+    assert len(payload) < len(msg.data) + 200  # bin, not an array of ints or base64
+    assert msgpack.unpackb(payload)["data"] == msg.data
+    assert m.decode(payload, m.CameraFrame) == msg
+
+
+@pytest.mark.parametrize(
+    ("mutate", "code"),
+    [
+        (lambda d: d.update(width=0), "image_size_invalid"),
+        (lambda d: d.update(height=m.MAX_IMAGE_SIDE_PX + 1), "image_size_invalid"),
+        (lambda d: d.update(data=b"\x89PNG\r\n\x1a\n"), "not_jpeg"),
+        (lambda d: d.update(data=list(m.JPEG_MAGIC)), "wrong_type"),
+        (lambda d: d.update(data="\xff\xd8\xff"), "wrong_type"),
+        (lambda d: d.update(encoding="png"), "unknown_value"),
+        (lambda d: d.update(width=640.0), "wrong_type"),
+    ],
+)
+def test_camera_frame_rejections_carry_their_reason(mutate, code: str) -> None:
+    d = _raw(_camera_frame())
+    mutate(d)
+    with pytest.raises(m.MessageError) as err:
+        m.decode(msgpack.packb(d, use_bin_type=True))
+    assert err.value.code == code, err.value
 
 
 @pytest.mark.parametrize(

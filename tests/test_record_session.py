@@ -142,6 +142,9 @@ def _check(value: Any, schema: dict[str, Any], defs: dict[str, Any], path: str =
             except AssertionError:
                 errors += 1
         assert errors < len(schema["anyOf"]), path
+    if schema.get("x-msgpack") == "bin":  # bytes: msgpack bin (base64 only for JSON readers)
+        assert isinstance(value, bytes), (path, type(value))
+        return
     kind = schema.get("type")
     python = {"object": dict, "array": list, "string": str, "boolean": bool}
     if kind in python:
@@ -195,6 +198,7 @@ def test_every_message_decodes_and_matches_its_channels_schema(session: Path) ->
         "astro_teleop.GraspCommand.v1",
         "astro_teleop.IkPreview.v1",
         "astro_teleop.Diagnostics.v1",
+        "astro_teleop.CameraFrame.v1",  # the simulator's head camera: recorded by table
         "astro_teleop.Liveliness",
         "foxglove.Log",
         "astro_teleop.foxglove.JointState",

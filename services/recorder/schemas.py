@@ -3,7 +3,8 @@
 A raw channel's messages are the original msgpack payloads (message encoding ``msgpack``); its
 schema is named ``astro_teleop.<Class>.v<SCHEMA_VERSION>`` (``astro_teleop.JointState.v1``),
 has schema encoding ``jsonschema`` and describes the msgpack map field by field (msgpack and
-JSON share their data model here: maps with string keys, arrays, numbers, strings, booleans),
+JSON share their data model here: maps with string keys, arrays, numbers, strings, booleans;
+a ``bytes`` field, msgpack ``bin``, is described as a base64 string),
 with ``x-message-type`` and ``x-schema-version``. A reader thus knows what each channel holds
 and which codec version wrote it without this package.
 """
@@ -37,6 +38,9 @@ def _json_type(hint: Any, defs: dict[str, Any]) -> dict[str, Any]:
         return {"type": "boolean"}
     if hint is str:
         return {"type": "string"}
+    if hint is bytes:
+        # msgpack ``bin`` on the wire; JSON has no bytes, so JSON readers see it as base64.
+        return {"type": "string", "contentEncoding": "base64", "x-msgpack": "bin"}
     origin = get_origin(hint)
     if origin is Literal:
         return {"type": "string", "enum": list(get_args(hint))}

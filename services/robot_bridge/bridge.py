@@ -18,6 +18,11 @@ counted by reason (malformed, invalid, stale, out_of_order). ``Diagnostics`` go 
 ``diagnostics_rate_hz`` with the stage latencies ``command->apply`` (command ``stamp_ns`` to
 the setpoint reaching the driver), ``receive->apply`` (arrival to the driver), ``end_to_end``
 (command ``origin_ns``, i.e. tracker sensing, to the driver) and ``tick`` (loop work).
+
+The robot's camera (``[camera]``, the driver's camera ``name``) is published on
+``camera/<name>`` by its own thread (:mod:`~astro_teleop.services.robot_bridge.camera`),
+started after the control loop's subscribers and stopped with it; its stages and counters
+(``camera_*``) are in the same diagnostics.
 """
 
 from __future__ import annotations
@@ -51,6 +56,7 @@ from astro_teleop.common.runtime import (
     Received,
 )
 from astro_teleop.common.zenoh_session import open_session
+from astro_teleop.services.robot_bridge.camera import CameraStream
 from astro_teleop.services.robot_bridge.collision_guard import CollisionGuard
 from astro_teleop.services.robot_bridge.config import BridgeConfig
 from astro_teleop.services.robot_bridge.drivers import (
@@ -163,6 +169,7 @@ class RobotBridge:
         self._last_tick_ns: int | None = None
         self._wall_offset_ns = 0
         self._node: ServiceNode | None = None
+        self.camera: CameraStream | None = None
 
     # ------------------------------------------------------------------ running
 
@@ -194,6 +201,8 @@ class RobotBridge:
             node.subscribe(keys.joint_command, self.commands)
             node.subscribe(keys.grasp_command, self.grasp_commands)
             state_pub = node.publisher(keys.joint_state)
+            camera_stop = threading.Event()
+            self.camera = self._make_camera(node, camera_stop)
             node.announce()
             log.info(
                 "bridge up: driver %s, %d joints, %.0f Hz, watchdog %.0f ms, %s, on %s",
@@ -204,12 +213,45 @@ class RobotBridge:
                 "collision guard off" if self.guard is None else self.guard.summary(),
                 keys.root,
             )
-            self._loop(stop, state_pub, node)
+            if self.camera is not None:
+                self.camera.start()
+            try:
+                self._loop(stop, state_pub, node)
+            finally:
+                camera_stop.set()
+                if self.camera is not None:
+                    self.camera.join()
             self._brake_to_rest(state_pub)
             self.driver.hold()
             self.mode = "disconnected"
             self._publish_state(state_pub)
             node.diagnostics.put(self.diagnostics())
+
+    def _make_camera(self, node: ServiceNode, stop: threading.Event) -> CameraStream | None:
+        """The camera thread (not started) when ``[camera]`` is on and the driver has it."""
+        cam = self.config.camera
+        if not cam.enabled:
+            return None
+        if cam.name not in self.driver.camera_names():
+            log.warning(
+                "camera %r: driver %s has no such camera (its cameras: %s); running without "
+                "(set [camera] enabled = false to silence this)",
+                cam.name,
+                self.driver.name,
+                ", ".join(self.driver.camera_names()) or "none",
+            )
+            return None
+        pub = node.publisher(self.keys.camera(cam.name), express=False)
+        log.info(
+            "camera %s: %d x %d px at %.0f Hz, JPEG quality %d, on %s",
+            cam.name,
+            cam.width_px,
+            cam.height_px,
+            cam.rate_hz,
+            cam.jpeg_quality,
+            pub.key,
+        )
+        return CameraStream(cam, self.driver, pub, self.header.source, stop, self.latency)
 
     def _loop(self, stop: threading.Event, state_pub: Publisher, node: ServiceNode) -> None:
         loop = RateLoop(self.config.rate_hz, stop)
@@ -446,6 +488,8 @@ class RobotBridge:
         out |= self.commands.counters() | self.grasp_commands.counters()
         out["commands_received"] = self.commands.count
         out["grasp_commands_received"] = self.grasp_commands.count
+        if self.camera is not None:
+            out |= self.camera.counters
         return out
 
     def diagnostics(self) -> Diagnostics:
@@ -469,6 +513,8 @@ class RobotBridge:
             values["collision_guard_latched"] = 1.0 if self.guard.latched else 0.0
             self._min_clearance_m = np.inf
         values.update(self.driver.status())
+        if self.camera is not None:
+            values.update(self.camera.values())
         self._max_tracking_error_rad = 0.0
         return Diagnostics(
             header=self.diag_header.next(),

@@ -6,6 +6,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from astro_teleop.common.config import ConfigError
+from astro_teleop.common.frame_stamp import LAYOUT as STAMP_LAYOUT
+from astro_teleop.common.keys import Keys
+from astro_teleop.common.messages import MAX_IMAGE_SIDE_PX
 from astro_teleop.common.runtime import ServiceBase
 from astro_teleop.services.robot_bridge.drivers import parse_driver_options
 
@@ -26,6 +29,54 @@ class DriverConfig:
 
     def __post_init__(self) -> None:
         self.parsed = parse_driver_options(self.type, self.options, "options")
+
+
+@dataclass
+class CameraConfig:
+    """The robot camera the bridge publishes (``[camera]``) on ``camera/<name>``.
+
+    Attributes:
+        enabled: publish it (the driver must have a camera ``name``; if it has none, the
+            bridge warns and runs without).
+        name: the driver's camera (the simulator's is ``head``) and the key's last segment.
+        width_px / height_px: image size [px]; at least the capture stamp's patch
+            (384 x 32 px, drawn in the top-left corner).
+        rate_hz: capture rate [Hz]; the camera thread never delays the control loop, and a
+            frame that takes longer skips the next slot rather than bursting.
+        jpeg_quality: Pillow's JPEG quality, 1..95 (80: ~20-60 kB for 640 x 480).
+        only_when_subscribed: capture and encode only while a subscriber matches the key
+            (the operator's page, the preview, a recorder), as a hardware camera's stream
+            would be paused: saves the CPU of the robot-side computer.
+    """
+
+    enabled: bool = True
+    name: str = "head"
+    width_px: int = 640
+    height_px: int = 480
+    rate_hz: float = 20.0
+    jpeg_quality: int = 80
+    only_when_subscribed: bool = True
+
+    def __post_init__(self) -> None:
+        try:
+            Keys().camera(self.name)
+        except ValueError as exc:
+            raise ConfigError("name", str(exc)) from None
+        for name, least in (
+            ("width_px", STAMP_LAYOUT.x0 + STAMP_LAYOUT.width_px),
+            ("height_px", STAMP_LAYOUT.y0 + STAMP_LAYOUT.height_px),
+        ):
+            v = getattr(self, name)
+            if not least <= v <= MAX_IMAGE_SIDE_PX:
+                raise ConfigError(
+                    name,
+                    f"must be in {least}..{MAX_IMAGE_SIDE_PX} px (the capture stamp needs "
+                    f"{STAMP_LAYOUT.width_px} x {STAMP_LAYOUT.height_px} px), got {v}",
+                )
+        if not 0.0 < self.rate_hz <= 120.0:
+            raise ConfigError("rate_hz", f"must be in (0, 120] Hz, got {self.rate_hz}")
+        if not 1 <= self.jpeg_quality <= 95:
+            raise ConfigError("jpeg_quality", f"must be in 1..95, got {self.jpeg_quality}")
 
 
 @dataclass
@@ -52,6 +103,7 @@ class BridgeConfig(ServiceBase):
             at this distance or more [m], > ``collision_floor_m``; until then the bridge
             follows only commands that do not decrease the clearance (pulling out).
         driver: the ``[driver]`` table.
+        camera: the ``[camera]`` table.
     """
 
     robot_config: str = ""
@@ -64,6 +116,7 @@ class BridgeConfig(ServiceBase):
     collision_floor_m: float = 0.005
     collision_release_m: float = 0.010
     driver: DriverConfig = field(default_factory=DriverConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
 
     def __post_init__(self) -> None:
         for name in (

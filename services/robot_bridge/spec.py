@@ -46,6 +46,7 @@ class RobotSpec:
     grasp_types: tuple[str, ...] = ("power",)
     hardware_joint_names: tuple[str, ...] = ()
     locked_positions: Mapping[str, float] = field(default_factory=dict)
+    robot_model: Any = field(default=None, repr=False, compare=False)
     index: dict[str, int] = field(init=False, repr=False, compare=False)
     hardware_index: np.ndarray = field(init=False, repr=False, compare=False)
     """Position of each active joint in the hardware vector."""
@@ -158,4 +159,5 @@ class RobotSpec:
             grasp_types=grasp_types,
             hardware_joint_names=tuple(getattr(robot, "hardware_joint_names", ()) or ()),
             locked_positions=dict(getattr(robot, "locked_positions", {}) or {}),
+            robot_model=robot,
         )

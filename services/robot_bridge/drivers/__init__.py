@@ -3,6 +3,7 @@
 from astro_teleop.services.robot_bridge.drivers import astro_hardware, sim_astro
 from astro_teleop.services.robot_bridge.drivers.base import (
     DRIVERS,
+    CameraImage,
     DriverCommand,
     DriverError,
     DriverState,
@@ -15,6 +16,7 @@ from astro_teleop.services.robot_bridge.drivers.base import (
 
 __all__ = [
     "DRIVERS",
+    "CameraImage",
     "DriverCommand",
     "DriverError",
     "DriverState",

@@ -17,6 +17,20 @@ hardware, so wiring the SDK in means implementing the five methods here:
   not block the bridge's loop.
 - ``hold``: the controller's own hold/brake mode (decelerate and hold position).
 - ``disconnect``: hold, then release the SDK session.
+
+Cameras plug in through two more methods (:class:`~.base.RobotDriver`), which the bridge's
+camera thread calls, never its control loop:
+
+- ``camera_names``: the robot's cameras as the bridge's ``[camera] name`` will call them
+  (``head``, and e.g. ``left_wrist``), each published on ``camera/<name>``. None today: the
+  bridge warns that ``[camera]`` has no camera to read and runs without one.
+- ``capture(camera, width_px, height_px)``: the camera's newest frame, each frame once (wait
+  at most about one frame period for the next), decoded to RGB ``(H, W, 3)`` uint8 (an SDK
+  that delivers JPEG or H.264 decodes here; the bridge re-encodes after drawing the stamp),
+  stamped with the *exposure* time converted to the wall clock (not the arrival time: the
+  glass-to-glass figure starts there). Another size than asked is fine (the bridge resizes).
+  Keep the SDK's image stream on its own thread or callback so that ``capture`` only copies
+  the latest frame and never holds what ``read_state``/``send_command`` need.
 """
 
 from __future__ import annotations
@@ -27,6 +41,7 @@ from typing import Literal
 
 from astro_teleop.common.config import ConfigError
 from astro_teleop.services.robot_bridge.drivers.base import (
+    CameraImage,
     DriverCommand,
     DriverError,
     DriverState,
@@ -108,6 +123,19 @@ class AstroHardware(RobotDriver):
 
     def send_command(self, command: DriverCommand) -> None:
         raise DriverError("astro_hardware is not connected")
+
+    def camera_names(self) -> tuple[str, ...]:
+        """The robot's cameras, once the SDK's image streams are wired in (see the module
+        doc); none until then."""
+        return ()
+
+    def capture(self, camera: str, width_px: int, height_px: int) -> CameraImage:
+        """The newest frame of ``camera`` with its exposure stamp (see the module doc); not
+        wired in: raises :class:`DriverError`."""
+        raise DriverError(
+            f"astro_hardware camera {camera!r}: the SDK's image streams are not wired in "
+            "(services/robot_bridge/drivers/astro_hardware.py, capture())"
+        )
 
     def hold(self) -> None:
         """Nothing to hold while not connected."""

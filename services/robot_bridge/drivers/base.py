@@ -11,6 +11,11 @@ The bridge owns safety (validation, watchdog, rate limiting): a driver receives
 setpoints that are already within position, velocity and acceleration limits, and it must
 additionally bring the robot to rest and hold on :meth:`RobotDriver.hold`.
 
+Cameras: a driver may also have cameras (:meth:`RobotDriver.camera_names`,
+:meth:`RobotDriver.capture`); the bridge's camera thread captures from them at its own rate,
+draws the capture stamp into the image, encodes it and publishes it
+(:mod:`astro_teleop.services.robot_bridge.camera`), never in the control loop.
+
 Drivers are chosen by name from :data:`DRIVERS`, each with its own typed config dataclass
 (the ``[driver.options]`` table), never by ``if/elif`` on names::
 
@@ -76,6 +81,21 @@ class DriverCommand:
     stamp_ns: int = 0
 
 
+@dataclass
+class CameraImage:
+    """One image of a robot camera, as captured.
+
+    Attributes:
+        rgb: pixels ``(H, W, 3)`` uint8, row 0 at the top, writable (the bridge draws the
+            capture stamp into it).
+        stamp_ns: when it was captured (the exposure, or the state a simulator rendered)
+            [ns since the UNIX epoch].
+    """
+
+    rgb: np.ndarray
+    stamp_ns: int
+
+
 class RobotDriver(abc.ABC):
     """A connection to one robot. Used as a context manager: ``with driver: ...``.
 
@@ -115,6 +135,28 @@ class RobotDriver(abc.ABC):
     def status(self) -> dict[str, float]:
         """Driver-specific readings for diagnostics (latency, temperatures, ...)."""
         return {}
+
+    def camera_names(self) -> tuple[str, ...]:
+        """The cameras :meth:`capture` can read (``head``, ...); none by default."""
+        return ()
+
+    def capture(self, camera: str, width_px: int, height_px: int) -> CameraImage:
+        """One image of ``camera``, at ``width_px`` x ``height_px`` if the camera can (the
+        bridge resizes any other size).
+
+        Called from the bridge's camera thread, never from its control loop: it may take tens
+        of milliseconds, but must not hold anything :meth:`read_state` or
+        :meth:`send_command` wait for while it renders, decodes or copies pixels. A hardware
+        driver returns the camera's latest frame (each frame once: block until a new one
+        arrives, for at most about one frame period) with its exposure time on the wall clock.
+
+        Raises:
+            DriverError: no such camera, or it cannot deliver a frame now.
+        """
+        raise DriverError(
+            f"driver {self.name} has no camera {camera!r} "
+            f"(its cameras: {', '.join(self.camera_names()) or 'none'})"
+        )
 
     def __enter__(self) -> RobotDriver:
         self.connect()

@@ -22,6 +22,12 @@ Model, per joint, integrated over the real elapsed time between calls (sub-steps
   :meth:`RobotSpec.to_hardware` (locked joints at their locked positions, with zero velocity
   and zero-width limits, so they never move) and the state is mapped back to the active joints
   with :meth:`RobotSpec.from_hardware`.
+- **Camera** ``head``: a software rendering of what the robot's ``first_person_frame`` sees
+  (its own arms, a floor, a table with a box: :mod:`.sim_camera`), at the configuration the
+  simulation had at capture time, which is the image's stamp. Only with a spec made from a
+  loaded robot model (it needs the geometry); rendered in a process of its own
+  (:class:`~.sim_camera.RenderProcess`, started at the first capture), outside the
+  simulation's lock and the bridge's GIL.
 - **Hands**: closure moves towards the commanded closure at ``closure_rate_per_s``; a new grasp
   type is taken only once the hand is open (closure <= ``grasp_open_threshold``): the hand
   opens first, switches, then closes to the new target.
@@ -34,12 +40,14 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
 from astro_teleop.common.config import ConfigError, require_positive
 from astro_teleop.common.messages import GraspIntent, GraspState, Side
 from astro_teleop.services.robot_bridge.drivers.base import (
+    CameraImage,
     DriverCommand,
     DriverError,
     DriverState,
@@ -49,6 +57,8 @@ from astro_teleop.services.robot_bridge.drivers.base import (
 from astro_teleop.services.robot_bridge.spec import RobotSpec
 
 SIDES: tuple[Side, ...] = ("left", "right")
+SIM_CAMERA = "head"
+"""The simulated camera's name (on the robot's first-person frame)."""
 MAX_SUBSTEPS = 200
 """Sub-steps per integration call; a longer gap uses longer sub-steps (stable up to w*h < 2)."""
 
@@ -69,6 +79,9 @@ class SimAstroConfig:
         closure_rate_per_s: hand closure rate [1/s] (0 -> 1 in ``1 / rate`` seconds).
         grasp_open_threshold: closure below which the grasp type may change [1].
         initial_position_rad: start position of named joints [rad]; others start at neutral.
+        camera_fov_x_deg: the simulated head camera's horizontal field of view [deg].
+        camera_pitch_down_deg: its mount's pitch below the first-person frame's x axis
+            [deg] (positive: looks down, at the hands and the table).
     """
 
     command_latency_ms: float = 8.0
@@ -80,6 +93,8 @@ class SimAstroConfig:
     closure_rate_per_s: float = 2.0
     grasp_open_threshold: float = 0.05
     initial_position_rad: dict[str, float] = field(default_factory=dict)
+    camera_fov_x_deg: float = 90.0
+    camera_pitch_down_deg: float = 30.0
 
     def __post_init__(self) -> None:
         require_positive(
@@ -98,6 +113,15 @@ class SimAstroConfig:
         )
         if not 0.0 <= self.grasp_open_threshold < 1.0:
             raise ConfigError("grasp_open_threshold", "must be in [0, 1)")
+        if not 10.0 < self.camera_fov_x_deg < 170.0:
+            raise ConfigError(
+                "camera_fov_x_deg", f"must be in (10, 170) deg, got {self.camera_fov_x_deg}"
+            )
+        if not -90.0 <= self.camera_pitch_down_deg <= 90.0:
+            raise ConfigError(
+                "camera_pitch_down_deg",
+                f"must be in [-90, 90] deg, got {self.camera_pitch_down_deg}",
+            )
 
 
 @dataclass
@@ -138,6 +162,13 @@ class SimAstro(RobotDriver):
         self._extrapolation_s = config.max_extrapolation_ms * 1e-3
         self._interpolation_ns = int(config.max_interpolation_ms * 1e6)
         self._substep_ns = max(1, int(config.max_substep_ms * 1e6))
+        robot = spec.robot_model
+        self._camera_robot = robot if hasattr(robot, "visual_model") else None
+        self._renderers: dict[tuple[int, int], Any] = {}
+        if self._camera_robot is not None:
+            model = self._camera_robot.model
+            idx_q = {model.names[j]: model.joints[j].idx_q for j in range(1, model.njoints)}
+            self._camera_q_index = np.array([idx_q[n] for n in spec.joint_names], dtype=np.intp)
         self._reset_state()
 
     def _reset_state(self) -> None:
@@ -221,11 +252,61 @@ class SimAstro(RobotDriver):
         self.hold()
         with self._lock:
             self._connected = False
+        self._close_cameras()
 
     def hardware_positions(self) -> np.ndarray:
         """Simulated positions of the full joint vector (``spec.hardware_joint_names``) [rad]."""
         with self._lock:
             return self._q.copy()
+
+    def camera_names(self) -> tuple[str, ...]:
+        """``head`` when the spec carries the robot model (its geometry), else none."""
+        return (SIM_CAMERA,) if self._camera_robot is not None else ()
+
+    def capture(self, camera: str, width_px: int, height_px: int) -> CameraImage:
+        """Render what the head camera sees at the simulation's current state (its stamp),
+        in the render process (started at the first capture, and again after it died)."""
+        if camera not in self.camera_names():
+            return super().capture(camera, width_px, height_px)
+        with self._lock:
+            self._require_connected()
+            q_hw = self._q.copy()
+            stamp_ns = self._t_ns + self._wall_offset_ns
+        robot = self._camera_robot
+        q = np.asarray(robot.q_neutral, dtype=float).copy()
+        q[self._camera_q_index] = self.spec.from_hardware(q_hw)
+        try:
+            worker = self._render_process(width_px, height_px)
+            rgb = worker.render(q)
+        except RuntimeError as exc:
+            raise DriverError(f"sim_astro camera: {exc}") from None
+        return CameraImage(rgb=rgb, stamp_ns=stamp_ns)
+
+    def _render_process(self, width_px: int, height_px: int) -> Any:
+        from astro_teleop.services.robot_bridge.drivers.sim_camera import RenderProcess
+
+        key = (width_px, height_px)
+        worker = self._renderers.get(key)
+        if worker is not None and not worker.alive:
+            worker.close()
+            worker = None
+        if worker is None:
+            robot = self._camera_robot
+            worker = RenderProcess(
+                str(robot.config_path),
+                int(robot.model.nq),
+                width_px,
+                height_px,
+                self.config.camera_fov_x_deg,
+                self.config.camera_pitch_down_deg,
+            )
+            self._renderers[key] = worker
+        return worker
+
+    def _close_cameras(self) -> None:
+        for worker in self._renderers.values():
+            worker.close()
+        self._renderers.clear()
 
     def status(self) -> dict[str, float]:
         with self._lock:
