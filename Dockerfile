@@ -20,9 +20,18 @@ COPY README.md ./
 COPY common ./common
 COPY services ./services
 RUN pip install --no-deps --no-build-isolation . && rm -rf build ./*.egg-info
+# The WebXR page's JavaScript (three.js, msgpack): the pinned npm tarballs, checked against
+# their pinned sha512, in the folder the gateway serves from (no CDN at run time).
+ENV ASTRO_TELEOP_WEBXR_VENDOR=/opt/astro-teleop/webxr-vendor
+RUN python -m astro_teleop.services.tracker_gateway.webxr_vendor
 
 # Services run as an unprivileged user; calibration files go to its home (~/.astro-teleop).
 RUN useradd --create-home --uid 10001 --user-group teleop
+# The IK's compiled kernels (numba), built once here into a cache the services read, so no
+# container compiles them at start-up.
+ENV NUMBA_CACHE_DIR=/opt/astro-teleop/numba-cache
+RUN python -c "import astro_teleop.services.ik_server.ik.kernels" \
+    && chown -R teleop:teleop "$NUMBA_CACHE_DIR"
 USER teleop
 ENV HOME=/home/teleop
 WORKDIR /home/teleop

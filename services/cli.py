@@ -42,6 +42,10 @@ COMMANDS: dict[str, tuple[str, str]] = {
         "astro_teleop.services.recorder.export",
         "export a recording as episodes of observation and action (npz) for learning",
     ),
+    "webxr-assets": (
+        "astro_teleop.services.tracker_gateway.webxr_vendor",
+        "fetch and verify the WebXR page's pinned JavaScript (three.js, msgpack) into its cache",
+    ),
     "certs": (
         "astro_teleop.services.tracker_gateway.certs",
         "make a local CA and a server certificate for the WebXR page (HTTPS)",

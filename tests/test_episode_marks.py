@@ -95,6 +95,7 @@ PRESS = {
     "vive_wand": {"ra": {"touchpad_y": 0.95}},
     "webxr_generic": {"ra": {"thumbstick_y": 0.9}},
     "scripted": {"rb": {"episode": True}},
+    "hand": {"rb": {"palm_up": True}},
 }
 
 

@@ -22,7 +22,13 @@ from astro_teleop.services.tracker_gateway.operator import OperatorLogic
 
 RATE_HZ = 90.0
 LAYOUTS = load_layouts()
-GRIP = {"quest_touch": "grip", "index": "grip", "vive_wand": "grip", "webxr_generic": "grip"}
+GRIP = {
+    "quest_touch": "grip",
+    "index": "grip",
+    "vive_wand": "grip",
+    "webxr_generic": "grip",
+    "hand": "grip",
+}
 
 
 def play(

@@ -165,7 +165,7 @@ def test_bad_config_names_the_key_and_the_valid_choices(tmp_path):
     cfg = load_toml(GatewayConfig, None, {"input": {"layout": "wiimote"}})
     with pytest.raises(
         ConfigError,
-        match=r"input\.layout: unknown layout 'wiimote'; valid choices: index, quest_touch",
+        match=r"input\.layout: unknown layout 'wiimote'; valid choices: hand, index, quest_touch",
     ):
         TrackerGateway(cfg)
     # the shipped example parses

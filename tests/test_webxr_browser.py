@@ -60,11 +60,12 @@ pytestmark = pytest.mark.skipif(
 
 
 class EmulatedHeadset:
-    """The node driver as a subprocess: one JSON command per line in, one JSON reply out."""
+    """The node driver as a subprocess: one JSON command per line in, one JSON reply out;
+    ``args`` go to the driver (``--mode ar``, ``--viewport WxH``)."""
 
-    def __init__(self, url: str) -> None:
+    def __init__(self, url: str, *args: str) -> None:
         self.proc = subprocess.Popen(
-            [str(NODE), str(DRIVER), url],
+            [str(NODE), str(DRIVER), url, *args],
             stdin=subprocess.PIPE,
             stdout=subprocess.PIPE,
             stderr=subprocess.PIPE,

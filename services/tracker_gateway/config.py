@@ -2,10 +2,11 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
-from astro_teleop.common.config import ConfigError
+from astro_teleop.common.config import ConfigError, require_positive
 from astro_teleop.common.runtime import ServiceBase
 from astro_teleop.services.tracker_gateway.input_mapping import JOINT_SETS
 from astro_teleop.services.tracker_gateway.sources import KNOWN_SOURCES
@@ -130,6 +131,103 @@ class WorkspaceConfig:
                 )
 
 
+ViewName = Literal["third_person", "first_person"]
+VIEWS: tuple[ViewName, ...] = ("third_person", "first_person")
+"""The views ``cycle_view`` steps through, in order."""
+_NAME = re.compile(r"^[A-Za-z0-9_\-]+$")
+
+
+@dataclass
+class HeadsetViewConfig:
+    """``[headset_view]``: the robot drawn in the operator's headset (WebXR page).
+
+    Attributes:
+        enabled: relay the robot and the cameras to the page (sources with a display only).
+        geometry: ``visual``, ``collision``, or ``auto``: the visual geometry unless its
+            meshes have more than ``max_triangles`` triangles, then the collision geometry.
+        max_triangles: triangle budget of ``auto`` (a headset browser draws it twice per
+            frame, once per copy) [count].
+        solid_rgb: colour of the measured robot; empty: the URDF materials [0..255].
+        ghost_rgb: colour of the IK ghost [0..255].
+        ghost_opacity: opacity of the ghost [0..1].
+        highlight_rgb: colour of the ghost's geometries near contact [0..255].
+        near_contact_m: IK pairs closer than this are highlighted [m].
+        sphere_subdivisions: icosphere subdivisions of the unit sphere (1: 80, 2: 320
+            triangles; each sphere is drawn up to three times a frame: solid, ghost, near).
+        cylinder_sections: facets around the unit cylinder [count].
+        default_rate_hz: robot updates per second until the page reports its frame rate [Hz].
+        max_rate_hz: cap on the rate the page may ask for [Hz].
+        cameras: camera names relayed (key ``<root>/camera/<name>``); the first is the panel
+            in third person and the background in first person.
+        camera_rate_hz: at most this many images per second per camera [Hz].
+        camera_hfov_deg: the camera's horizontal field of view, which sizes the first-person
+            background [deg].
+        initial_view: the view the page starts in.
+        third_person_distance_m: the robot stands this far in front of the operator [m].
+        third_person_scale: its drawn size in third person (1: life size) [1].
+        third_person_yaw_deg: its heading relative to the operator's (180: facing them) [deg].
+        hide_near_eye_m: in first person, shapes whose centre is closer than this to the
+            eye are not drawn (the inside of the robot's own head) [m].
+    """
+
+    enabled: bool = True
+    geometry: Literal["auto", "visual", "collision"] = "auto"
+    max_triangles: int = 30_000
+    solid_rgb: list[int] = field(default_factory=list)
+    ghost_rgb: list[int] = field(default_factory=lambda: [0, 120, 255])
+    ghost_opacity: float = 0.45
+    highlight_rgb: list[int] = field(default_factory=lambda: [255, 60, 0])
+    near_contact_m: float = 0.03
+    sphere_subdivisions: int = 1
+    cylinder_sections: int = 12
+    default_rate_hz: float = 72.0
+    max_rate_hz: float = 120.0
+    cameras: list[str] = field(default_factory=lambda: ["head"])
+    camera_rate_hz: float = 30.0
+    camera_hfov_deg: float = 90.0
+    initial_view: ViewName = "third_person"
+    third_person_distance_m: float = 1.6
+    third_person_scale: float = 1.0
+    third_person_yaw_deg: float = 180.0
+    hide_near_eye_m: float = 0.15
+
+    def __post_init__(self) -> None:
+        for name in ("solid_rgb", "ghost_rgb", "highlight_rgb"):
+            rgb = getattr(self, name)
+            if name == "solid_rgb" and not rgb:
+                continue
+            if len(rgb) != 3 or any(not 0 <= c <= 255 for c in rgb):
+                raise ConfigError(name, f"expected 3 integers within 0..255, got {rgb}")
+        if not 0.0 <= self.ghost_opacity <= 1.0:
+            raise ConfigError("ghost_opacity", f"must be within 0..1, got {self.ghost_opacity}")
+        require_positive(
+            self,
+            (
+                "max_triangles",
+                "default_rate_hz",
+                "max_rate_hz",
+                "camera_rate_hz",
+                "third_person_distance_m",
+                "third_person_scale",
+            ),
+        )
+        if self.default_rate_hz > self.max_rate_hz:
+            raise ConfigError("default_rate_hz", f"must be <= max_rate_hz ({self.max_rate_hz})")
+        if not 0 <= self.sphere_subdivisions <= 3:
+            raise ConfigError("sphere_subdivisions", "must be within 0..3")
+        if not 3 <= self.cylinder_sections <= 64:
+            raise ConfigError("cylinder_sections", "must be within 3..64")
+        if not 10.0 <= self.camera_hfov_deg <= 170.0:
+            raise ConfigError("camera_hfov_deg", "must be within 10..170 [deg]")
+        if self.near_contact_m < 0 or self.hide_near_eye_m < 0:
+            raise ConfigError("near_contact_m", "near_contact_m and hide_near_eye_m must be >= 0")
+        for i, name in enumerate(self.cameras):
+            if not _NAME.match(name):
+                raise ConfigError(
+                    f"cameras[{i}]", f"{name!r}: use letters, digits, '_' or '-' (a key segment)"
+                )
+
+
 @dataclass
 class GatewayConfig(ServiceBase):
     """The tracker gateway."""
@@ -143,6 +241,8 @@ class GatewayConfig(ServiceBase):
     calibration: CalibrationConfig = field(default_factory=CalibrationConfig)
     scaling: ScalingConfig = field(default_factory=ScalingConfig)
     workspace: WorkspaceConfig = field(default_factory=WorkspaceConfig)
+    headset_view: HeadsetViewConfig = field(default_factory=HeadsetViewConfig)
+    """The robot, the IK ghost and the cameras drawn in the headset (WebXR source only)."""
     diagnostics_hz: float = 2.0
     """Diagnostics rate [Hz]."""
     record: str = ""

@@ -6,6 +6,12 @@ map the four tracker poses into the robot base frame (calibration, motion scalin
 clamp) and publish on ``keys.trackers``. Diagnostics at ``diagnostics_hz`` on
 ``keys.diagnostics("gateway")``; liveliness token ``keys.alive("gateway")`` while running.
 
+With a source that has a display (the WebXR page, ``[headset_view]``), the gateway also
+subscribes to ``joint_state``, ``ik/preview`` and each configured ``camera/<name>`` and hands
+the latest of each to the source (``headset_view.HeadsetFeed``), which relays them to the page
+at the headset's frame rate; the page's views step on each ``cycle_view`` event, counted in the
+operator feedback (``view_cycle``).
+
 Timestamps: ``header.origin_ns`` and every ``TrackerPose.sensed_ns`` = the sample's
 ``sensed_ns`` (when the VR runtime sampled it); ``header.stamp_ns`` = when the frame was sent.
 """
@@ -16,12 +22,14 @@ import logging
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from astro_teleop.common.config import ConfigError
 from astro_teleop.common.messages import (
+    CameraFrame,
     Diagnostics,
     DropCounter,
+    IkPreview,
     JointState,
     SequenceCounter,
     TrackerFrame,
@@ -59,6 +67,9 @@ from astro_teleop.services.tracker_gateway.sources.scripted import (
     ScriptedMotion,
     ScriptedSourceConfig,
 )
+
+if TYPE_CHECKING:  # the headset view needs Pinocchio: imported only when a display shows it
+    from astro_teleop.services.tracker_gateway.headset_view import HeadsetFeed
 
 log = logging.getLogger("astro_teleop.gateway")
 
@@ -149,6 +160,8 @@ class TrackerGateway:
         self.drops = DropCounter()
         self.rate = RateMeter()
         self.last_frame: TrackerFrame | None = None
+        self.robot_state: Inbox[JointState] | None = None
+        self.feed: HeadsetFeed | None = None
         self.ready = threading.Event()
         self._last_sample_ns = 0
 
@@ -263,6 +276,8 @@ class TrackerGateway:
         state = robot.msg if robot is not None else None
         fresh = robot is not None and (now_ns() - robot.received_ns) < 500_000_000
         return {
+            "view_cycle": self.logic.view_cycles,
+            "heading_rad": round(self.calibration.heading_rad, 6),
             "enabled": bool(op and op.enabled),
             "calibrated": bool(op and op.calibrated),
             "engaged_sets": list(op.engaged_sets) if op else [],
@@ -278,6 +293,47 @@ class TrackerGateway:
             else -1.0,
         }
 
+    def headset_feed(self, node: ServiceNode, source: TrackerSource) -> HeadsetFeed | None:
+        """Subscribe what the source's display shows (the robot, the IK ghost, the cameras)
+        and attach it; None if the source has no display or ``[headset_view]`` is off."""
+        cfg = self.config.headset_view
+        if not (cfg.enabled and source.shows_view):
+            return None
+        from astro_teleop.common.robot_model import load_robot, resolve_robot_config
+        from astro_teleop.services.tracker_gateway.headset_view import (
+            HeadsetFeed,
+            HeadsetScene,
+            check_camera_frame,
+        )
+
+        robot = load_robot(resolve_robot_config(self.config.robot_config, self.keys.robot))
+        scene = HeadsetScene(robot, cfg)
+        self.robot_state = node.subscribe(
+            self.keys.joint_state,
+            Inbox(JointState, self.drops, validate=scene.check_joint_state, exclusive=True),
+        )
+        ik = node.subscribe(
+            self.keys.ik_preview,
+            Inbox(IkPreview, self.drops, validate=scene.check_ik_preview, exclusive=True),
+        )
+        cameras = {
+            name: node.subscribe(
+                self.keys.camera(name),
+                Inbox(CameraFrame, self.drops, validate=check_camera_frame(name)),
+            )
+            for name in cfg.cameras
+        }
+        feed = HeadsetFeed(scene, self.robot_state, ik, cameras)
+        source.attach_view(feed)
+        log.info(
+            "headset view: %s (%s geometry, %d shapes), cameras %s",
+            scene.robot_name,
+            scene.geometry,
+            scene.instance_count,
+            ", ".join(cfg.cameras) or "none",
+        )
+        return feed
+
     def run(self, stop: threading.Event) -> None:
         """Run until ``stop`` is set (returns within ``source.read_timeout_s``)."""
         cfg = self.config
@@ -292,7 +348,13 @@ class TrackerGateway:
             ) as node,
         ):
             pub = node.publisher(self.keys.trackers)
-            robot_state = node.subscribe(self.keys.joint_state, Inbox(JointState, self.drops))
+            self.robot_state = None
+            self.feed = self.headset_feed(node, source)
+            if self.robot_state is None:
+                self.robot_state = node.subscribe(
+                    self.keys.joint_state, Inbox(JointState, self.drops)
+                )
+            robot_state = self.robot_state
             node.announce()
             recorder = TrackerRecorder(cfg.record, cfg.source.type) if cfg.record else None
             try:

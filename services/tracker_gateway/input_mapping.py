@@ -9,7 +9,8 @@ kinds (fixed here, the layout only binds them):
   ``clutch_right_arm``, ``clutch_head``, ``clutch_torso`` (held = clutched out).
 * event (fires once): ``calibrate``, ``hand_lock`` (toggle), ``select_<set>`` (toggle whether the
   trackers command that joint set), ``grasp_cycle_next_<side>``, ``grasp_cycle_prev_<side>``,
-  ``episode`` (toggle: start / end a learning episode, ``OperatorState.episode``).
+  ``episode`` (toggle: start / end a learning episode, ``OperatorState.episode``),
+  ``cycle_view`` (the headset's next view: third person, first person).
 * analog (0..1): ``grasp_closure_<side>``.
 
 Per input, the chain is: raw value -> pressed (a button's state; an axis compared with
@@ -48,6 +49,7 @@ EVENT_ACTIONS = (
     *(f"select_{s}" for s in JOINT_SETS),
     *(f"grasp_cycle_{d}_{side}" for side in SIDES for d in ("next", "prev")),
     "episode",
+    "cycle_view",
 )
 ANALOG_ACTIONS = tuple(f"grasp_closure_{side}" for side in SIDES)
 ALL_ACTIONS = HOLD_ACTIONS + EVENT_ACTIONS + ANALOG_ACTIONS

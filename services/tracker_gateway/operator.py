@@ -10,6 +10,9 @@ Episode marks: each ``episode`` event toggles a learning episode; starting one n
 ... for this gateway run) and ``OperatorState.episode`` carries that number until it ends (0
 between episodes). The recorder writes each change as an event and ``astro-teleop export`` cuts
 the recording there; the robot's behaviour does not depend on it.
+
+View changes: each ``cycle_view`` event counts (``view_cycles``); the gateway passes the count
+to the headset page, which steps to its next view when it changes. The robot ignores it.
 """
 
 from __future__ import annotations
@@ -50,6 +53,8 @@ class OperatorLogic:
         self.episodes_started = 0
         """Episodes started so far [count]; the last one's number."""
         self.in_episode = False
+        self.view_cycles = 0
+        """``cycle_view`` events so far [count]."""
 
     def update(self, actions: ActionFrame) -> bool:
         """Apply one frame of actions; returns True if a calibration was requested."""
@@ -60,6 +65,8 @@ class OperatorLogic:
                 self.selected ^= {s}
         if "hand_lock" in actions.events:
             self.hand_lock = not self.hand_lock
+        if "cycle_view" in actions.events:
+            self.view_cycles += 1
         if "episode" in actions.events:
             self.in_episode = not self.in_episode
             if self.in_episode:

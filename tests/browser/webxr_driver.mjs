@@ -1,6 +1,7 @@
 // Remote control of an emulated Meta Quest 3 running the operator page in headless Chromium.
 //
-//   node webxr_driver.mjs <page url>     (the operator URL the gateway prints: .../#token=...)
+//   node webxr_driver.mjs <page url> [--mode vr|ar] [--viewport WxH (800x450)]
+//        (the operator URL the gateway prints: .../#token=...; ar presses "Enter AR")
 //
 // Launches Debian's /usr/bin/chromium through playwright-core (never `playwright install`),
 // injects Meta's WebXR emulator (iwer) before the page's own scripts and forces it over
@@ -23,6 +24,15 @@
 //   {"cmd": "reconnect", "page": 1, "takeover": true}  -> the page's Link.connect(takeover), as
 //                                the takeover button calls it (for a page that hides the button)
 //   {"cmd": "wait_link", "page": 0, "key": "takenOverBy", "truthy": true}
+//   {"cmd": "scene"}          -> the robot scene's state (view, frames received, camera...)
+//   {"cmd": "scene_debug", "ghost": bool, "solid": bool, "hud": bool}  -> show/hide layers
+//   {"cmd": "wait_scene", "key": "poseFrames", "gte": 3 | "equals": v, "timeout_ms": 5000}
+//   {"cmd": "readback", "step": 2}  -> the XR framebuffer after the next frame, RGBA rows top
+//                                first, every step-th pixel, base64 ({width, height, rgba})
+//   {"cmd": "frame_cost"}     -> per-frame JS cost of the scene + render [ms], and fps
+//   {"cmd": "input_mode", "mode": "hand"|"controller"}  -> iwer's primaryInputMode (hand tracking)
+//   {"cmd": "hand", "side": ..., "p": [x,y,z], "q": [..], "pose": "default"|"point"|"pinch",
+//                 "pinch": 0..1}  -> an emulated hand: pose, iwer hand pose, pinch value
 //   {"cmd": "quit"}
 import { createInterface } from "node:readline";
 import { fileURLToPath } from "node:url";
@@ -33,9 +43,17 @@ const here = path.dirname(fileURLToPath(import.meta.url));
 const IWER = path.join(here, "node_modules", "iwer", "build", "iwer.min.js");
 const url = process.argv[2];
 if (!url) {
-  console.error("usage: node webxr_driver.mjs <page url>");
+  console.error("usage: node webxr_driver.mjs <page url> [--mode vr|ar] [--viewport WxH]");
   process.exit(2);
 }
+const argOf = (name, dflt) => {
+  const i = process.argv.indexOf(name);
+  return i > 0 && i + 1 < process.argv.length ? process.argv[i + 1] : dflt;
+};
+const mode = argOf("--mode", "vr");
+// The emulated display (the XR framebuffer is the window): small, as software WebGL
+// (SwiftShader) renders every pixel on the CPU.
+const [vw, vh] = argOf("--viewport", "800x450").split("x").map(Number);
 
 const out = (obj) => process.stdout.write(JSON.stringify(obj) + "\n");
 
@@ -50,7 +68,9 @@ const browser = await chromium.launch({
 });
 let exitCode = 0;
 try {
-  const context = await browser.newContext({ ignoreHTTPSErrors: false });
+  const context = await browser.newContext({
+    ignoreHTTPSErrors: false, viewport: { width: vw, height: vh },
+  });
   await context.addInitScript({ path: IWER });
   await context.addInitScript(() => {
     const device = new IWER.XRDevice(IWER.metaQuest3);
@@ -73,8 +93,9 @@ try {
   };
   const t0 = Date.now();
   const page = await openPage();
-  await page.waitForSelector("#enter:not([disabled])", { timeout: 10000 });
-  await page.click("#enter");
+  const button = mode === "ar" ? "#enter-ar" : "#enter";
+  await page.waitForSelector(`${button}:not([disabled])`, { timeout: 10000 });
+  await page.click(button);
   // Ready when streaming in the immersive session, or as soon as the gateway refused the page.
   await page.waitForFunction(() => {
     const a = window.astroTeleop, s = a.link.state;
@@ -82,12 +103,25 @@ try {
   }, null, { timeout: 10000 });
   const st = await page.evaluate(() => ({
     ref_space: window.astroTeleop.refSpaceType,
+    mode: window.astroTeleop.mode,
     refused: window.astroTeleop.link.state.refused,
     dom_status: document.getElementById("status").textContent,
   }));
   out({ ok: true, ready: !st.refused, startup_ms: Date.now() - t0, ...st });
 
   const handlers = {
+    input_mode: (c) => page.evaluate((mode) => {
+      window.__iwer.primaryInputMode = mode;
+      return { mode: window.__iwer.primaryInputMode };
+    }, c.mode),
+    hand: (c) => page.evaluate(({ side, p, q, pose, pinch }) => {
+      const h = window.__iwer.hands[side];
+      if (p) h.position.set(p[0], p[1], p[2]);
+      if (q) h.quaternion.set(q[0], q[1], q[2], q[3]);
+      if (pose) h.poseId = pose;
+      if (typeof pinch === "number") h.updatePinchValue(pinch);
+      return { pose: h.poseId };
+    }, c),
     pose: (c) => page.evaluate(({ device, p, q }) => {
       const d = device === "head" ? window.__iwer : window.__iwer.controllers[device];
       d.position.set(p[0], p[1], p[2]);
@@ -139,6 +173,25 @@ try {
         dom_status: document.getElementById("status").textContent,
       }));
     },
+    scene: () => page.evaluate(() => window.astroTeleop.robot.info()),
+    scene_debug: (c) => page.evaluate(({ ghost, solid, hud }) => {
+      window.astroTeleop.robot.setDebug({ ghost, solid });
+      if (hud !== undefined) window.astroTeleop.hud.mesh.visible = hud;
+      return {};
+    }, c),
+    wait_scene: async (c) => {
+      const t = Date.now();
+      await page.waitForFunction(({ key, gte, equals }) => {
+        const v = window.astroTeleop.robot.info()[key];
+        return gte !== undefined ? v >= gte : JSON.stringify(v) === JSON.stringify(equals);
+      }, c, { timeout: c.timeout_ms || 5000 });
+      return { waited_ms: Date.now() - t, scene: await page.evaluate(() => window.astroTeleop.robot.info()) };
+    },
+    readback: (c) => page.evaluate((step) => window.astroTeleop.readPixels(step), c.step || 2),
+    frame_cost: () => page.evaluate(() => ({
+      ...window.astroTeleop.frameCost(), fps: window.astroTeleop.fps,
+      frame_rate: window.astroTeleop.session ? window.astroTeleop.session.frameRate : null,
+    })),
     report: (c) => pages[c.page || 0].evaluate(() => {
       const a = window.astroTeleop;
       const s = a.link.state;

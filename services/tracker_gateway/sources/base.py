@@ -17,7 +17,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 from astro_teleop.common.messages import ControllerInput, Pose, TrackerName
 
@@ -39,8 +39,50 @@ class RawTrackerSample:
     seq: int = 0
 
 
+class ViewStream(Protocol):
+    """One display connection's feed of the robot (``headset_view.ViewStream``): binary
+    frames, each new since the previous call, never queued (newest wins)."""
+
+    def geometry_frame(self) -> bytes:
+        """The robot's drawable shapes (sent once per connection)."""
+        ...
+
+    def robot_frame(self) -> bytes | None:
+        """The latest placements of the measured robot and the IK ghost, or None if unchanged."""
+        ...
+
+    def camera_frames(self) -> list[bytes]:
+        """The newest image of each camera not sent yet."""
+        ...
+
+    def clamp_rate(self, rate_hz: float) -> float:
+        """The robot update rate [Hz] for a display that reports ``rate_hz``."""
+        ...
+
+    @property
+    def robot_rate_hz(self) -> float:
+        """Robot updates per second until the display reports its rate [Hz]."""
+        ...
+
+    @property
+    def camera_period_s(self) -> float:
+        """Shortest time between two images of one camera [s]."""
+        ...
+
+
+class ViewFeed(Protocol):
+    """The robot and its cameras as a display shows them (``headset_view.HeadsetFeed``)."""
+
+    def open_stream(self) -> ViewStream: ...
+
+    def status(self) -> dict[str, int]: ...
+
+
 class TrackerSource(abc.ABC):
     """A stream of tracker samples. Used as a context manager: ``with source: ...``."""
+
+    shows_view: bool = False
+    """Whether the source has a display that draws the robot (:meth:`attach_view`)."""
 
     @abc.abstractmethod
     def open(self) -> None:
@@ -62,6 +104,10 @@ class TrackerSource(abc.ABC):
     def set_status(self, status: dict[str, Any]) -> None:  # noqa: B027 (optional hook)
         """Operator feedback from the gateway (enabled, clutch, grasps, robot mode, latency),
         for sources that can show it to the operator (the WebXR page); others ignore it."""
+
+    def attach_view(self, feed: ViewFeed) -> None:  # noqa: B027 (optional hook)
+        """The robot, the IK ghost and the cameras to show the operator, for sources with a
+        display (``shows_view``: the WebXR page); others ignore it. Called before ``open``."""
 
     def __enter__(self) -> TrackerSource:
         self.open()

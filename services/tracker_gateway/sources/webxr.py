@@ -30,6 +30,13 @@ WebXR has no waist tracker: ``torso_yaw_source`` chooses what drives torso yaw: 
 waist pose, the gateway holds the torso) or ``headset_yaw_filtered`` (a waist pose synthesised
 from the headset's heading through a low-pass filter, see :class:`HeadYawFilter`).
 
+The robot in the headset: the gateway attaches a view feed (:meth:`WebXRSource.attach_view`,
+``headset_view.py``); the owner page then gets the robot's geometry once (a binary frame right
+after ``welcome``), its measured and IK poses at the frame rate the page reports (``display``)
+and the newest camera images, each newest-wins, from one sender task per connection
+(:meth:`WebXRSource._view_loop`). The page's JavaScript dependencies (three.js, msgpack) are
+served from the verified vendor cache under ``/vendor/`` (``webxr_vendor.py``).
+
 The in-headset status: the gateway calls :meth:`WebXRSource.set_status` with a JSON-able dict
 (``enabled``, ``engaged_sets``, ``grasps``/``grasp_type``, ``latency_ms``, ``calibrated``,
 ``message``...); it is pushed to the page on change (at most ``status_max_rate_hz``) and every
@@ -65,25 +72,38 @@ from websockets.http11 import Request, Response
 from astro_teleop.common.config import ConfigError, require_positive
 from astro_teleop.common.messages import now_ns
 from astro_teleop.common.runtime import RateMeter
+from astro_teleop.services.tracker_gateway.hand_gestures import (
+    HandGestureConfig,
+    HandGestureRecogniser,
+)
 from astro_teleop.services.tracker_gateway.sources.base import (
     LatestSample,
     RawTrackerSample,
     TrackerSource,
     TrackerSourceError,
+    ViewFeed,
+    ViewStream,
     register_source,
 )
 from astro_teleop.services.tracker_gateway.sources.webxr_frames import HeadYawFilter
 from astro_teleop.services.tracker_gateway.sources.webxr_protocol import (
     GAMEPAD_LAYOUTS,
+    Display,
     Hello,
     Ping,
     PoseFrame,
     ProtocolError,
     controller_input_from_gamepad,
+    hands_to_zup,
     layout_for_profiles,
     parse_frame,
     poses_to_zup,
     reply,
+)
+from astro_teleop.services.tracker_gateway.webxr_vendor import (
+    VendorError,
+    ensure_vendor,
+    served_path,
 )
 
 log = logging.getLogger("astro_teleop.tracker_gateway.webxr")
@@ -95,6 +115,8 @@ _url_log.setLevel(logging.INFO)
 
 PAGE_DIR = Path(__file__).resolve().parent.parent / "webxr"
 """The operator page: ``index.html`` and its JS modules (no build step, nothing remote)."""
+VENDOR_PREFIX = "/vendor/"
+"""Where the page's verified third-party modules are served (``webxr_vendor.PACKAGES``)."""
 WS_PATH = "/ws"
 CLOSE_REFUSED = 4001
 CLOSE_TAKEN_OVER = 4002
@@ -103,6 +125,9 @@ CLOSE_UNAUTHORIZED = 4004
 TOKEN_PATTERN = re.compile(r"[A-Za-z0-9_-]{16,128}")
 """A configured session token: 16..128 URL-safe characters (they go in the page's URL)."""
 WARNING_PERIOD_S = 1.0
+MAX_VIEW_IN_FLIGHT = 3
+"""Binary frames sent to a page that acknowledges them (``view_rx``) but not yet acknowledged:
+no more are sent until it catches up (a stalled page gets the newest state, not a backlog)."""
 """Refusal warnings of one kind are logged at most once per period [s] (all are counted)."""
 
 DEFAULT_PROFILE_LAYOUTS = {
@@ -142,6 +167,12 @@ class WebXRConfig:
         default_layout: controller layout for profiles not in ``profile_layouts``.
         profile_layouts: WebXR input profile id -> controller layout name.
         page_dir: folder served as the page (None: the built-in page).
+        vendor_dir: folder of the page's third-party modules (three.js, msgpack; None: the
+            default cache, ``webxr_vendor.default_vendor_dir``).
+        fetch_vendor: download (and verify) missing modules at start; false: missing ones
+            are a start-up error naming ``astro-teleop webxr-assets``.
+        hands: how tracked hands (no controllers) become the ``hand`` layout's pose and
+            inputs (``[source.options.hands]``, see ``hand_gestures.py``).
     """
 
     host: str = "0.0.0.0"
@@ -161,6 +192,9 @@ class WebXRConfig:
     default_layout: str = "quest_touch"
     profile_layouts: dict[str, str] = field(default_factory=lambda: dict(DEFAULT_PROFILE_LAYOUTS))
     page_dir: Path | None = None
+    vendor_dir: Path | None = None
+    fetch_vendor: bool = True
+    hands: HandGestureConfig = field(default_factory=HandGestureConfig)
 
     def __post_init__(self) -> None:
         valid = ", ".join(sorted(GAMEPAD_LAYOUTS))
@@ -194,6 +228,18 @@ class _Owner:
     session: str
     since_ns: int
     last_seq: int = -1
+    view: ViewStream | None = None
+    view_rate_hz: float = 0.0
+    view_sent: int = 0
+    """Binary frames sent to this page."""
+    view_acked: int | None = None
+    """Binary frames it says it received (``pose.view_rx``); None until it says."""
+
+    def may_send_view(self) -> bool:
+        """Whether another binary frame fits in the page's acknowledgement window."""
+        return self.view_acked is None or self.view_sent - self.view_acked < MAX_VIEW_IN_FLIGHT
+
+    """Robot updates per second to this page: its reported frame rate, clamped [Hz]."""
 
 
 class _WarningLimiter:
@@ -223,6 +269,8 @@ class _WarningLimiter:
 class WebXRSource(TrackerSource):
     """Serves the WebXR page and turns the owner page's frames into :class:`RawTrackerSample`."""
 
+    shows_view = True
+
     def __init__(self, config: WebXRConfig) -> None:
         self.config = config
         self._token = config.token if config.token is not None else secrets.token_urlsafe(16)
@@ -240,6 +288,7 @@ class WebXRSource(TrackerSource):
         self._yaw_filter = HeadYawFilter(
             config.torso_yaw_time_constant_s, config.waist_below_head_m
         )
+        self._hands = HandGestureRecogniser(config.hands)
         self._rate = RateMeter()
         self._stats_lock = threading.Lock()
         self.rejected: dict[str, int] = {}
@@ -254,6 +303,9 @@ class WebXRSource(TrackerSource):
         self.frames = 0
         self.last_error = ""
         self.last_rtt_ms: float | None = None
+        self._view: ViewFeed | None = None
+        self._vendor_dir: Path | None = None
+        self.view_errors = 0
 
     # ------------------------------------------------------------------ TrackerSource
 
@@ -277,6 +329,9 @@ class WebXRSource(TrackerSource):
         (``#token=...``; a browser never sends the fragment in an HTTP request)."""
         return f"{self.url}#token={self._token}"
 
+    def attach_view(self, feed: ViewFeed) -> None:
+        self._view = feed
+
     def open(self) -> None:
         if self._thread is not None:
             return
@@ -284,6 +339,12 @@ class WebXRSource(TrackerSource):
         page_dir = (self.config.page_dir or PAGE_DIR).resolve()
         if not (page_dir / "index.html").is_file():
             raise TrackerSourceError(f"webxr: no index.html in page_dir {page_dir}")
+        try:
+            self._vendor_dir = ensure_vendor(
+                self.config.vendor_dir, fetch_missing=self.config.fetch_vendor
+            ).resolve()
+        except VendorError as exc:
+            raise TrackerSourceError(f"webxr: {exc}") from exc
         self._page_dir = page_dir
         self._ready.clear()
         self._thread = threading.Thread(
@@ -347,6 +408,9 @@ class WebXRSource(TrackerSource):
                 "takeovers": self.takeovers,
                 "superseded": self._samples.superseded,
                 "last_error": self.last_error,
+                "view_rate_hz": owner.view_rate_hz if owner else 0.0,
+                "view_errors": self.view_errors,
+                **(self._view.status() if self._view is not None else {}),
             }
 
     def set_status(self, status: dict[str, Any]) -> None:
@@ -468,10 +532,16 @@ class WebXRSource(TrackerSource):
         return None
 
     def _static(self, path: str) -> Response:
-        rel = "index.html" if path in ("", "/") else path.lstrip("/")
-        target = (self._page_dir / rel).resolve()
-        if not target.is_relative_to(self._page_dir) or not target.is_file():
-            return _response(http.HTTPStatus.NOT_FOUND, b"not found\n", "text/plain")
+        if path.startswith(VENDOR_PREFIX) and self._vendor_dir is not None:
+            found = served_path(self._vendor_dir, path.removeprefix(VENDOR_PREFIX))
+            if found is None:
+                return _response(http.HTTPStatus.NOT_FOUND, b"not found\n", "text/plain")
+            target = found
+        else:
+            rel = "index.html" if path in ("", "/") else path.lstrip("/")
+            target = (self._page_dir / rel).resolve()
+            if not target.is_relative_to(self._page_dir) or not target.is_file():
+                return _response(http.HTTPStatus.NOT_FOUND, b"not found\n", "text/plain")
         ctype = {".js": "text/javascript", ".mjs": "text/javascript"}.get(target.suffix)
         ctype = ctype or mimetypes.guess_type(target.name)[0] or "application/octet-stream"
         if ctype.startswith("text/"):
@@ -508,6 +578,7 @@ class WebXRSource(TrackerSource):
             if owner is not None and self._owner is owner:
                 self._owner = None
                 self._yaw_filter.reset()
+                self._hands.reset()
                 log.info("WebXR page %s disconnected (session %s)", peer, owner.session)
 
     def _token_matches(self, token: str) -> bool:
@@ -571,6 +642,7 @@ class WebXRSource(TrackerSource):
         owner = _Owner(conn, peer, hello.client, uuid.uuid4().hex[:8], now_ns())
         self._owner = owner  # before any await: no third page can slip in between
         self._yaw_filter.reset()
+        self._hands.reset()
         if current is not None:
             await _send(current.conn, reply("taken_over", by=peer))
             await current.conn.close(CLOSE_TAKEN_OVER, "session taken over by another page")
@@ -587,9 +659,57 @@ class WebXRSource(TrackerSource):
             ),
         )
         await _send(conn, self._status_frame())
+        if self._view is not None:
+            owner.view = self._view.open_stream()
+            owner.view_rate_hz = owner.view.robot_rate_hz
+            await _send(conn, owner.view.geometry_frame())
+            owner.view_sent += 1
         return owner
 
     async def _serve_owner(self, owner: _Owner) -> None:
+        sender = asyncio.create_task(self._view_loop(owner)) if owner.view is not None else None
+        try:
+            await self._receive_from_owner(owner)
+        finally:
+            if sender is not None:
+                sender.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await sender
+
+    async def _view_loop(self, owner: _Owner) -> None:
+        """Send the robot's poses at the page's frame rate and each camera's newest image at
+        most ``camera_period_s`` apart, newest wins: a frame is made from the latest state only
+        when it is sent, and only when it fits in the page's acknowledgement window (at most
+        :data:`MAX_VIEW_IN_FLIGHT` unacknowledged), so nothing stale queues in the socket
+        buffers while the page or the link stalls. A late tick does not cause a burst (the
+        schedule restarts from now)."""
+        stream = owner.view
+        if stream is None:
+            return
+        loop = asyncio.get_running_loop()
+        next_robot = next_camera = loop.time()
+        try:
+            while True:
+                if loop.time() >= next_robot:
+                    frame = stream.robot_frame() if owner.may_send_view() else None
+                    if frame is not None:
+                        owner.view_sent += 1
+                        await owner.conn.send(frame)
+                    next_robot = max(next_robot + 1.0 / owner.view_rate_hz, loop.time())
+                if loop.time() >= next_camera:
+                    for image in stream.camera_frames() if owner.may_send_view() else []:
+                        owner.view_sent += 1
+                        await owner.conn.send(image)
+                    next_camera = max(next_camera + stream.camera_period_s, loop.time())
+                await asyncio.sleep(max(0.0, min(next_robot, next_camera) - loop.time()))
+        except ConnectionClosed:
+            log.debug("view stream to %s ended with its connection", owner.peer)
+        except Exception:  # a failing view must not take the operator's pose stream down
+            with self._stats_lock:
+                self.view_errors += 1
+            log.exception("robot view to %s stopped", owner.peer)
+
+    async def _receive_from_owner(self, owner: _Owner) -> None:
         conn = owner.conn
         last_error_reply = 0.0
         suppressed = 0
@@ -603,11 +723,16 @@ class WebXRSource(TrackerSource):
                             "out_of_order", f"seq {frame.seq} after {owner.last_seq}"
                         )
                     owner.last_seq = frame.seq
+                    if frame.view_rx is not None:  # the page's acknowledgement of the view
+                        owner.view_acked = min(frame.view_rx, owner.view_sent)
                     self._publish(frame, received_ns)
                 elif isinstance(frame, Ping):
                     await _send(
                         conn, reply("pong", id=frame.id, t_ms=frame.t_ms, server_ns=now_ns())
                     )
+                elif isinstance(frame, Display):
+                    if owner.view is not None:
+                        owner.view_rate_hz = owner.view.clamp_rate(frame.rate_hz)
                 else:
                     raise ProtocolError("invalid", "hello was already received")
             except ProtocolError as exc:
@@ -639,6 +764,10 @@ class WebXRSource(TrackerSource):
             )
             for side, pad in frame.inputs.items()
         }
+        # Tracked hands: the gestures on the sensing clock; a hand not in this frame releases.
+        for side, hand in self._hands.update(hands_to_zup(frame), sensed_ns * 1e-9).items():
+            poses[side] = hand.pose
+            controllers[side] = hand.controller
         with self._stats_lock:
             self.frames += 1
             self.last_rtt_ms = frame.rtt_ms
@@ -695,9 +824,9 @@ def _response(status: http.HTTPStatus, body: bytes, content_type: str) -> Respon
     return Response(status.value, status.phrase, headers, body)
 
 
-async def _send(conn: ServerConnection, text: str) -> None:
+async def _send(conn: ServerConnection, data: str | bytes) -> None:
     try:
-        await conn.send(text)
+        await conn.send(data)
     except ConnectionClosed:
         log.debug("send to a closed WebXR connection dropped")
 

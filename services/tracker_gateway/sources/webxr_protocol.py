@@ -22,19 +22,89 @@ refused, takeover or not (see ``webxr.py``).
      "t_ms": 1712345678901.25,                        # XRFrame time, page clock [ms epoch]
      "sent_ms": 1712345678902.0,                      # when sent, page clock [ms epoch]
      "rtt_ms": 3.1,                                   # last measured round trip or null
+     "view_rx": 118,                                  # optional: binary frames received
      "poses": {"head":  {"p": [x, y, z], "q": [x, y, z, w]},   # WebXR local-floor, y up
                "left":  {...}, "right": {...}},       # grip space; an untracked one is absent
      "inputs": {"left": {"profiles": ["meta-quest-touch-plus", ...], "mapping": "xr-standard",
                          "buttons": [[pressed, touched, value], ...],   # Gamepad.buttons
-                         "axes": [a0, a1, ...]}}}                       # Gamepad.axes
+                         "axes": [a0, a1, ...]}},                       # Gamepad.axes
+     "hands": {"right": {"wrist": {"p": [x, y, z], "q": [x, y, z, w]},  # optional: tracked
+                         "thumb-tip": [x, y, z], "index-finger-tip": [x, y, z],  # hands
+                         "middle-finger-tip": [x, y, z], "ring-finger-tip": [x, y, z]}}}
+
+``hands``: an input source with a ``hand`` and no ``xr-standard`` gamepad (hand tracking: a
+Quest's or the emulator's hands have a gamepad with a pinch button only; a Vision Pro's none)
+sends these joints (``XRFrame.getJointPose``, WebXR local-floor, y up; positions rounded to
+0.1 mm) instead of a ``poses`` / ``inputs`` entry for that side: a side is either a controller
+or a hand (``invalid`` otherwise). The wrist is required; a joint not tracked this frame is
+absent. The gateway turns them into that side's pose and ``hand`` layout inputs
+(``hand_gestures.py``). About 350 bytes for two hands.
+
+``view_rx`` (optional) counts the binary frames (below) the page has received on this
+connection: its acknowledgement. Once a page sends it, the gateway keeps at most
+``MAX_VIEW_IN_FLIGHT`` binary frames unacknowledged, so a page that stalls (or a slow link)
+gets the newest state when it catches up, not a backlog queued in the socket buffers.
 
 ``ping``: ``{"v": 1, "type": "ping", "id": 7, "t_ms": ...}``, answered at once by ``pong``.
+
+``display`` (once the immersive session runs, and when its frame rate changes)::
+
+    {"v": 1, "type": "display", "rate_hz": 72.0}      # the headset's frame rate [Hz], 1..1000
+
+The gateway sends the robot's pose at that rate (capped by ``[headset_view] max_rate_hz``;
+``default_rate_hz``, 72, until the page says).
 
 Gateway -> page: ``welcome`` (session granted), ``refused`` (``code`` one of
 :data:`REFUSAL_CODES`: no or a wrong token, another page owns the session, takeover disabled),
 ``taken_over`` (this page was replaced by an explicit takeover), ``error`` (a frame was
 rejected: ``code`` one of :data:`ERROR_CODES`, ``detail``, ``count``), ``pong`` and ``status``
 (the gateway's state for the in-headset display, pushed at a few Hz and on change).
+
+Gateway -> page **binary** frames (only when the gateway relays the robot, ``[headset_view]``):
+each one msgpack map with ``"v": 1`` and ``"type"``; arrays of numbers are msgpack ``bin``
+fields holding little-endian ``float32`` / ``uint32`` / ``uint16`` / ``uint8`` values (the
+page views them as typed arrays). Poses are in the robot base frame (x forward, y left, z up),
+positions [m], quaternions ``[x, y, z, w]``. Written by ``headset_view.py``:
+
+``robot_geometry`` (once, right after ``welcome`` and the first ``status``)::
+
+    {"v": 1, "type": "robot_geometry", "robot": "astro", "geometry": "visual" | "collision",
+     "frame": "robot_base", "base_height_m": 0.7, "eye_frame": "head_camera",
+     "names": [geometry names], "links": [their links],
+     "units": {"sphere" | "cylinder" | "box": {"vertices": f32[V*3], "faces": u32[F*3]}},
+     "kinds": {"sphere" | "cylinder" | "box": {"count": K, "geom": u16[K], "scale": f32[K*3],
+                                                "rgb": u8[K*3]}},
+     "meshes": [{"geom": g, "vertices": f32[V*3], "faces": u32[F*3], "rgb": [r, g, b]}],
+     "style": {"ghost_rgb": [r, g, b], "ghost_opacity": 0.45, "highlight_rgb": [r, g, b]},
+     "view": {"initial": "third_person", "views": ["third_person", "first_person"],
+              "third_person_distance_m": 1.6, "third_person_scale": 1.0,
+              "third_person_yaw_deg": 180.0, "hide_near_eye_m": 0.15},
+     "cameras": ["head"], "camera_hfov_deg": 90.0}
+
+The shapes of one copy are the ``K`` instances of each unit mesh (sphere of radius 1,
+cylinder of radius 1 and height 1 along z, box of side 1) scaled per axis, in the order
+sphere, cylinder, box, then the meshes: ``N`` shapes in all. ``geom`` indexes ``names``.
+
+``robot_pose`` (at the display's rate, only when a copy changed; newest wins)::
+
+    {"v": 1, "type": "robot_pose", "seq": 12, "stamp_ns": <gateway send time>,
+     "solid": {"msg_seq": .., "stamp_ns": .., "origin_ns": .., "mode": "following",  # joint_state
+               "p": f32[N*3], "q": f32[N*4], "eye_p": [x, y, z], "eye_q": [x, y, z, w]},
+     "ghost": {"msg_seq": .., "stamp_ns": .., "origin_ns": ..,             # ik/preview
+               "p": f32[N*3], "q": f32[N*4],
+               "near": u16[...], "near_pairs": [[a, b, distance_m], ...],
+               "targets": [{"task": "right_hand", "p": [..], "q": [..]}]}}
+
+``solid`` / ``ghost`` are absent when their message did not change since the previous frame;
+``msg_seq``, ``stamp_ns``, ``origin_ns`` are that message's header's (a page's JavaScript
+numbers hold the ns stamps to ~0.25 us);
+``near`` lists the geometries (``names`` indices) of pairs within ``near_contact_m``;
+``eye_p``/``eye_q`` is the pose of ``eye_frame`` (first person).
+
+``camera_frame`` (the newest image of a camera, at most ``camera_rate_hz`` per camera)::
+
+    {"v": 1, "type": "camera_frame", "name": "head", "width": 640, "height": 480,
+     "encoding": "jpeg", "seq": .., "stamp_ns": .., "origin_ns": .., "data": <JPEG bytes>}
 
 Timing: the page's clock may be another machine's (a standalone headset), so the gateway never
 compares page timestamps with its own clock. It estimates when a pose was sensed as
@@ -51,7 +121,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from astro_teleop.common.messages import ControllerInput, Pose, Side
-from astro_teleop.services.tracker_gateway.sources.webxr_frames import pose_xr_to_zup
+from astro_teleop.services.tracker_gateway.hand_gestures import TIP_JOINTS, HandJoints
+from astro_teleop.services.tracker_gateway.sources.webxr_frames import (
+    pose_xr_to_zup,
+    position_xr_to_zup,
+)
 
 PROTOCOL_VERSION = 1
 ERROR_CODES = (
@@ -101,6 +175,16 @@ class Ping:
 
 
 @dataclass
+class Display:
+    """A validated ``display``: the headset's frame rate [Hz]."""
+
+    rate_hz: float
+
+
+MAX_DISPLAY_RATE_HZ = 1000.0
+
+
+@dataclass
 class GamepadState:
     """One controller's ``Gamepad`` as the page saw it (raw, WebXR conventions)."""
 
@@ -108,6 +192,14 @@ class GamepadState:
     mapping: str
     buttons: list[tuple[bool, bool, float]]
     axes: list[float]
+
+
+@dataclass
+class HandXR:
+    """One tracked hand as the page saw it (WebXR y-up): the wrist pose and fingertips [m]."""
+
+    wrist: tuple[list[float], list[float]]
+    tips: dict[str, list[float]] = field(default_factory=dict)
 
 
 @dataclass
@@ -120,6 +212,9 @@ class PoseFrame:
     rtt_ms: float | None
     poses_xr: dict[str, tuple[list[float], list[float]]]
     inputs: dict[Side, GamepadState] = field(default_factory=dict)
+    view_rx: int | None = None
+    """Binary frames the page has received on this connection (None: it does not say)."""
+    hands_xr: dict[Side, HandXR] = field(default_factory=dict)
 
     def age_ns(self) -> int:
         """How long before it was received this frame's poses were sensed, estimated [ns]."""
@@ -127,7 +222,7 @@ class PoseFrame:
         return int(min(age_ms, 1000.0) * 1e6)
 
 
-Frame = Hello | Ping | PoseFrame
+Frame = Hello | Ping | PoseFrame | Display
 
 
 # --------------------------------------------------------------------------- parsing
@@ -214,6 +309,11 @@ def _parse_ping(obj: dict[str, Any]) -> Ping:
     return Ping(id=_int(obj["id"], "ping.id"), t_ms=_num(obj["t_ms"], "ping.t_ms"))
 
 
+def _parse_display(obj: dict[str, Any]) -> Display:
+    _keys(obj, {"v", "type", "rate_hz"}, set(), "display")
+    return Display(rate_hz=_num(obj["rate_hz"], "display.rate_hz", 1.0, MAX_DISPLAY_RATE_HZ))
+
+
 def _parse_pose_entry(v: Any, where: str) -> tuple[list[float], list[float]]:
     if not isinstance(v, dict):
         raise ProtocolError("invalid", f"{where}: expected an object")
@@ -253,8 +353,23 @@ def _parse_gamepad(v: Any, where: str) -> GamepadState:
     )
 
 
+def _parse_hand(v: Any, where: str) -> HandXR:
+    if not isinstance(v, dict):
+        raise ProtocolError("invalid", f"{where}: expected an object")
+    _keys(v, {"wrist"}, set(TIP_JOINTS), where)
+    return HandXR(
+        wrist=_parse_pose_entry(v["wrist"], f"{where}.wrist"),
+        tips={k: _vec(p, 3, f"{where}.{k}", MAX_POSITION_M) for k, p in v.items() if k != "wrist"},
+    )
+
+
 def _parse_pose(obj: dict[str, Any]) -> PoseFrame:
-    _keys(obj, {"v", "type", "seq", "t_ms", "sent_ms", "poses"}, {"rtt_ms", "inputs"}, "pose")
+    _keys(
+        obj,
+        {"v", "type", "seq", "t_ms", "sent_ms", "poses"},
+        {"rtt_ms", "inputs", "hands", "view_rx"},
+        "pose",
+    )
     poses = obj["poses"]
     if not isinstance(poses, dict):
         raise ProtocolError("invalid", "pose.poses: expected an object")
@@ -263,6 +378,15 @@ def _parse_pose(obj: dict[str, Any]) -> PoseFrame:
     if not isinstance(inputs, dict):
         raise ProtocolError("invalid", "pose.inputs: expected an object")
     _keys(inputs, set(), set(SIDES), "pose.inputs")
+    hands = obj.get("hands", {})
+    if not isinstance(hands, dict):
+        raise ProtocolError("invalid", "pose.hands: expected an object")
+    _keys(hands, set(), set(SIDES), "pose.hands")
+    both = sorted(hands.keys() & (poses.keys() | inputs.keys()))
+    if both:
+        raise ProtocolError(
+            "invalid", f"pose.hands.{both[0]}: that side is also a controller (poses/inputs)"
+        )
     rtt = obj.get("rtt_ms")
     return PoseFrame(
         seq=_int(obj["seq"], "pose.seq"),
@@ -271,10 +395,17 @@ def _parse_pose(obj: dict[str, Any]) -> PoseFrame:
         rtt_ms=None if rtt is None else _num(rtt, "pose.rtt_ms", 0.0, 60_000.0),
         poses_xr={k: _parse_pose_entry(v, f"pose.poses.{k}") for k, v in poses.items()},
         inputs={k: _parse_gamepad(v, f"pose.inputs.{k}") for k, v in inputs.items()},  # type: ignore[misc]
+        hands_xr={k: _parse_hand(v, f"pose.hands.{k}") for k, v in hands.items()},  # type: ignore[misc]
+        view_rx=_int(obj["view_rx"], "pose.view_rx") if "view_rx" in obj else None,
     )
 
 
-_PARSERS = {"hello": _parse_hello, "ping": _parse_ping, "pose": _parse_pose}
+_PARSERS = {
+    "hello": _parse_hello,
+    "ping": _parse_ping,
+    "pose": _parse_pose,
+    "display": _parse_display,
+}
 
 
 # --------------------------------------------------------------------------- replies
@@ -364,3 +495,15 @@ def controller_input_from_gamepad(side: Side, pad: GamepadState, layout: str) ->
 def poses_to_zup(frame: PoseFrame) -> dict[str, Pose]:
     """The frame's poses converted to the z-up VR world frame (see ``webxr_frames``)."""
     return {name: pose_xr_to_zup(p, q) for name, (p, q) in frame.poses_xr.items()}
+
+
+def hands_to_zup(frame: PoseFrame) -> dict[Side, HandJoints]:
+    """The frame's tracked hands in the z-up VR world frame (both sides of the wrist pose
+    re-expressed, the fingertips' positions converted, see ``webxr_frames``)."""
+    return {
+        side: HandJoints(
+            wrist=pose_xr_to_zup(*hand.wrist),
+            tips_m={k: position_xr_to_zup(p) for k, p in hand.tips.items()},
+        )
+        for side, hand in frame.hands_xr.items()
+    }
