@@ -164,9 +164,12 @@ class Executed:
 class _NoSafetyRows(TeleopIk):
     """Ablation: TeleopIk without its safety rows (benchmark only, to time their cost)."""
 
-    def __init__(self, robot: RobotModel, dt_s: float) -> None:
-        super().__init__(robot, dt_s)
-        self.safety.within_reach = lambda h, *args, **kwargs: np.zeros(0, dtype=np.intp)
+    def _classify_pairs(
+        self, h: np.ndarray, reach_m: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        contact, near, _, _, _, _ = super()._classify_pairs(h, reach_m)
+        none = np.zeros(0, dtype=np.intp)
+        return contact, near, np.arange(near.size), none, none, near
 
 
 def run_teleop_ik(

@@ -120,7 +120,6 @@ class PairDistances:
         """``(n_geometries,)``: bounding-sphere radii [m]."""
         self.exact = np.ones(self.n_pairs, dtype=bool)
         self.exact_count = self.n_pairs
-        self._all_active = True
         self._active: np.ndarray | None = None
         """The mask of pairs last activated in pinocchio (None: all, from construction)."""
         self._mask = np.zeros((len(objects), len(objects)), dtype=bool)
@@ -176,15 +175,14 @@ class PairDistances:
         self._centres = None
         results = self.results
         if bound is None or need.all():
-            if not self._all_active:
-                self._set_active(np.ones(self.n_pairs, dtype=bool))
+            self._set_active(np.ones(self.n_pairs, dtype=bool))
             pin.computeDistances(self.geom_model, self.geom_data)
             h = np.array([r.min_distance for r in results])
             idx = None
         else:
             self._set_active(need)
             pin.computeDistances(self.geom_model, self.geom_data)
-            idx = np.flatnonzero(need)
+            idx = need.nonzero()[0]
             h = bound
             if idx.size:
                 h[idx] = [results[k].min_distance for k in idx]
@@ -215,17 +213,25 @@ class PairDistances:
         return gap - self.sphere_radius[self.first] - self.sphere_radius[self.second]
 
     def _set_active(self, need: np.ndarray) -> None:
-        """Activate exactly the pairs of mask ``need`` in pinocchio's collision-pair mask
-        (nothing to do when it is the mask already set, as from one step to the next)."""
-        if self._active is not None and np.array_equal(need, self._active):
-            return
+        """Activate exactly the pairs of mask ``need`` in pinocchio's collision-pair mask: the
+        pairs that changed since the last call, one by one (a few from one step to the next),
+        or the whole mask at once when many did."""
+        active = self._active
+        changed = np.arange(self.n_pairs) if active is None else (need != active).nonzero()[0]
+        if changed.size > self.n_pairs // 4:
+            mask = self._mask
+            mask[:] = False
+            mask[self.first[need], self.second[need]] = True
+            mask[self.second[need], self.first[need]] = True
+            self.geom_data.setActiveCollisionPairs(self.geom_model, mask, True)
+        else:
+            gd = self.geom_data
+            for k in changed.tolist():
+                if need[k]:
+                    gd.activateCollisionPair(k)
+                else:
+                    gd.deactivateCollisionPair(k)
         self._active = need.copy()
-        mask = self._mask
-        mask[:] = False
-        mask[self.first[need], self.second[need]] = True
-        mask[self.second[need], self.first[need]] = True
-        self.geom_data.setActiveCollisionPairs(self.geom_model, mask, True)
-        self._all_active = bool(need.all())
 
     def in_contact(self, h: np.ndarray) -> np.ndarray:
         """Mask of the pairs whose two *bodies* touch: some geometry pair of the same two

@@ -477,7 +477,7 @@ class TeleopIk:
         nv = self.nv
         qdot = np.zeros(nv)
         slack = np.zeros(rows.size)
-        idx = np.flatnonzero(involved)
+        idx = involved.nonzero()[0]
         if idx.size == 0:
             return qdot, slack, True
         if self._kernels:
