@@ -144,13 +144,16 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Stack]:
         '[source]\ntype = "scripted"\n[source.options]\nmotion = false\ninputs = "none"\n'
         f'[calibration]\nfile = "{tmp / "cal.json"}"\nload_on_start = false\n'
     )
+    # Counters are read from diagnostics: at 10 Hz a fresh one is at most 0.1 s away.
+    for name in ("ik", "bridge"):
+        (tmp / f"{name}.toml").write_text("diagnostics_rate_hz = 10.0\n")
     keys = Keys()
     watch = Watch()
     with loopback_router() as (_router, ep):
         flags = ["--connect", ep, "--listen", "tcp/127.0.0.1:0"]
         procs = {
-            "bridge": spawn([*CLI, "bridge", *flags]),
-            "ik": spawn([*CLI, "ik", *flags]),
+            "bridge": spawn([*CLI, "bridge", "--config", str(tmp / "bridge.toml"), *flags]),
+            "ik": spawn([*CLI, "ik", "--config", str(tmp / "ik.toml"), *flags]),
             "gateway": spawn([*CLI, "gateway", "--config", str(tmp / "gateway.toml"), *flags]),
         }
         inboxes = {

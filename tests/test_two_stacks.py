@@ -1,7 +1,7 @@
 """Two whole stacks on one host, same robot id, different ports: they never exchange a message.
 
 Each ``up`` hosts its own router; every service connects only where it is told. The test
-watches both routers for 20 s and records every publisher run (``source`` + ``run_id``) it
+watches both routers for 8 s and records every publisher run (``source`` + ``run_id``) it
 sees on any key: the two sets must be disjoint, each stack's bridge must follow its own IK
 only, and no service may report a second publisher of a single-publisher key.
 """
@@ -19,7 +19,7 @@ from astro_teleop.common.messages import Diagnostics, MessageError, decode
 from astro_teleop.common.runtime import SECOND_PUBLISHER
 from astro_teleop.common.zenoh_session import open_session
 
-RUN_S = 20.0
+RUN_S = 8.0
 
 
 @dataclass

@@ -437,7 +437,9 @@ def _drive_whole_stack(headset: EmulatedHeadset, obs: Any) -> None:
     # Move the right controller 15 cm forward (WebXR -z): the robot's right arm moves.
     t = time.time_ns()
     sweep_right(right, -0.15)
-    time.sleep(0.5)
+    # The arm follows at its acceleration limit, later on a busy machine: wait for it.
+    obs.wait(lambda: right_arm_range(t) > 0.1, 6.0)
+    time.sleep(0.3)
     moved = right_arm_range(t)
     assert moved > 0.05, f"right arm moved only {moved:.3f} rad"
     right = [right[0], right[1], right[2] - 0.15]

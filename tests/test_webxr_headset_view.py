@@ -18,6 +18,7 @@ from __future__ import annotations
 import base64
 import io
 import math
+import os
 import threading
 import time
 from collections import deque
@@ -276,7 +277,7 @@ def rig(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Rig]:
 # --------------------------------------------------------------------------- tests
 
 
-def test_solid_robot_ghost_and_near_contact_are_drawn(rig: Rig) -> None:
+def test_solid_robot_ghost_and_near_contact_are_drawn(rig: Rig, tmp_path: Path) -> None:
     """The measured robot (grey), the IK ghost (blue, its arm raised) and a near-contact pair
     (orange) all show; saves the headset view for the README; reports the frame rate with the
     robot drawn and the page's per-frame JavaScript cost."""
@@ -307,8 +308,15 @@ def test_solid_robot_ghost_and_near_contact_are_drawn(rig: Rig) -> None:
     rig.show_camera((255, 0, 255))  # one colour again: the pattern's grey bar is robot-grey
     from PIL import Image
 
-    SCREENSHOT.parent.mkdir(parents=True, exist_ok=True)
-    Image.fromarray(px[..., :3]).save(SCREENSHOT, optimize=True)
+    # The README's copy is refreshed on request (ASTRO_TELEOP_SCREENSHOTS=1), so that a test
+    # run leaves the checkout as it was.
+    out = (
+        SCREENSHOT
+        if os.environ.get("ASTRO_TELEOP_SCREENSHOTS") == "1"
+        else tmp_path / SCREENSHOT.name
+    )
+    out.parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(px[..., :3]).save(out, optimize=True)
 
     rig.headset.cmd(cmd="scene_debug", ghost=False, solid=False)
     fps_empty = rig.frames_per_s(2.0)

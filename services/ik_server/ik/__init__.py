@@ -5,7 +5,12 @@ Modules, one job each:
     * :mod:`.tasks`: task types (pose, orientation, position_axis, yaw, posture,
       relative_pose) + registry.
     * :mod:`.barriers`: relaxed log barrier and the self-collision barrier on signed distances.
-    * :mod:`.limits`: joint position and velocity limits as velocity bounds.
+    * :mod:`.distances`: signed distances, their gradients and the broad phase.
+    * :mod:`.safety`: the hard, braking-aware distance rows beneath the barrier.
+    * :mod:`.limits`: joint position, velocity and acceleration limits as velocity bounds.
+    * :mod:`.damping`: per-joint-set damping.
+    * :mod:`.kernels`: the hot path compiled (numba), each kernel checked against its numpy
+      reference.
     * :mod:`.solver`: :class:`TeleopIk`, which assembles the QP, solves it and integrates.
 """
 
