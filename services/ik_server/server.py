@@ -289,9 +289,12 @@ class IkServer:
             )
             self.latency.add_ns("ik_step", t_start, t_done)
             if frame is not None and fresh and self._commanded_tracker_seq != frame.header.seq:
-                # The first command from this frame: tracker sensed -> joint_command sent.
+                # The first command from this frame: tracker sensed -> joint_command sent, and
+                # how long the frame waited for its step.
                 self._commanded_tracker_seq = frame.header.seq
                 self.latency.add_ns("sensed->command", origin, now_ns())
+                self.latency.add_ns("received->step", frame_rec.received_ns, t_start)
+                self.latency.add_ns("step->sent", t_done, now_ns())
             now = time.monotonic()
             grasps = self._grasps(frame)
             if grasps is not None and (grasps != last_grasps or now >= next_grasp):
