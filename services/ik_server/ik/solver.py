@@ -475,11 +475,9 @@ class TeleopIk:
         ``(qdot [rad/s], slack [m/s], ok)``. A failure brakes: ``qdot`` is the point of the
         bounds nearest to zero."""
         nv = self.nv
-        qdot = np.zeros(nv)
-        slack = np.zeros(rows.size)
         idx = involved.nonzero()[0]
         if idx.size == 0:
-            return qdot, slack, True
+            return np.zeros(nv), np.zeros(rows.size), True
         if self._kernels:
             P_z, c_z, lb_z, ub_z, G_z, h_z, finite = ik_kernels.reduced_qp(
                 P, c, lb, ub, idx, rows.A, rows.b, self.safety.penalty_factor, _SLACK_CURVATURE
