@@ -239,8 +239,12 @@ def test_measured_robot_is_drawn_moves_and_hides(stack: Stack) -> None:
     img = stack.client.get_render(RENDER_H, RENDER_W, transport_format="png")
     top_down = green_top_row(img)
 
-    # Both arms straight up: the robot's silhouette reaches higher in the image.
-    stack.put_joint_state(stack.q(left_shoulder_pitch=-3.0, right_shoulder_pitch=-3.0))
+    # Both arms straight up (elbows straight too: bent at neutral's 1.4 rad the hands end
+    # barely above the head): the robot's silhouette reaches much higher in the image.
+    arms_up = stack.q(
+        left_shoulder_pitch=-3.0, right_shoulder_pitch=-3.0, left_elbow=0.0, right_elbow=0.0
+    )
+    stack.put_joint_state(arms_up)
     n = stack.render_until(green_top_row, lambda row: row < top_down - 8)
     assert n < top_down - 8, f"top row {n} vs {top_down} with arms down"
 
