@@ -460,13 +460,21 @@ def _spec(cls: type) -> tuple[tuple[str, Any], ...]:
 
 
 _SCALARS = (float, int, str, bool, bytes, type(None))
+_FIELD_NAMES: dict[type, tuple[str, ...]] = {}
+
+
+def _field_names(cls: type) -> tuple[str, ...]:
+    names = _FIELD_NAMES.get(cls)
+    if names is None:
+        names = _FIELD_NAMES[cls] = tuple(f.name for f in dataclasses.fields(cls))
+    return names
 
 
 def _to_wire(obj: Any) -> Any:
     if type(obj) in _SCALARS:
         return obj
     if dataclasses.is_dataclass(obj):
-        return {f.name: _to_wire(getattr(obj, f.name)) for f in dataclasses.fields(obj)}
+        return {name: _to_wire(getattr(obj, name)) for name in _field_names(type(obj))}
     if isinstance(obj, list | tuple):
         # Schema lists are homogeneous: a list of scalars goes to msgpack as it is.
         if obj and type(obj[0]) in _SCALARS:
@@ -490,6 +498,14 @@ def encode(msg: Any) -> bytes:
     return msgpack.packb(body, use_bin_type=True)
 
 
+# --------------------------------------------------------------------------- strict decoding
+# Each field's type hint is turned once into a checker ``(value, path) -> value``, so decoding
+# a message walks precomputed closures instead of inspecting ``typing`` at every field (a
+# TrackerFrame at 90 Hz and a JointCommand at 500 Hz are decoded on the control path).
+
+_Checker = typing.Callable[[Any, str], Any]
+
+
 def _float_list(value: list[Any], path: str) -> list[float]:
     """Fast path of ``list[float]`` (joint arrays at 500 Hz): exact int/float, all finite."""
     out = []
@@ -504,98 +520,202 @@ def _float_list(value: list[Any], path: str) -> list[float]:
     return out
 
 
-def _check(value: Any, hint: Any, path: str) -> Any:
-    if hint is float:
-        if isinstance(value, bool) or not isinstance(value, int | float):
-            raise MessageError(path, f"expected a number, got {type(value).__name__}", "wrong_type")
-        value = float(value)
-        if not math.isfinite(value):
-            raise MessageError(path, f"non-finite number {value}", "non_finite")
-        return value
-    if hint is int:
-        if type(value) is not int:
-            raise MessageError(
-                path, f"expected an integer, got {type(value).__name__}", "wrong_type"
-            )
-        return value
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise MessageError(
-                path, f"expected a boolean, got {type(value).__name__}", "wrong_type"
-            )
-        return value
-    if hint is str:
-        if not isinstance(value, str):
-            raise MessageError(path, f"expected a string, got {type(value).__name__}", "wrong_type")
-        return value
-    if hint is bytes:
-        if type(value) is not bytes:
-            raise MessageError(
-                path,
-                f"expected binary data (msgpack bin), got {type(value).__name__}",
-                "wrong_type",
-            )
-        return value
+def _check_float(value: Any, path: str) -> float:
+    t = type(value)
+    if t is not float and (t is bool or not isinstance(value, int | float)):
+        raise MessageError(path, f"expected a number, got {t.__name__}", "wrong_type")
+    value = float(value)
+    if value - value != 0.0:  # inf - inf and nan - nan are nan
+        raise MessageError(path, f"non-finite number {value}", "non_finite")
+    return value
+
+
+def _check_int(value: Any, path: str) -> int:
+    if type(value) is not int:
+        raise MessageError(path, f"expected an integer, got {type(value).__name__}", "wrong_type")
+    return value
+
+
+def _check_bool(value: Any, path: str) -> bool:
+    if not isinstance(value, bool):
+        raise MessageError(path, f"expected a boolean, got {type(value).__name__}", "wrong_type")
+    return value
+
+
+def _check_str(value: Any, path: str) -> str:
+    if not isinstance(value, str):
+        raise MessageError(path, f"expected a string, got {type(value).__name__}", "wrong_type")
+    return value
+
+
+def _check_bytes(value: Any, path: str) -> bytes:
+    if type(value) is not bytes:
+        raise MessageError(
+            path, f"expected binary data (msgpack bin), got {type(value).__name__}", "wrong_type"
+        )
+    return value
+
+
+def _check_str_list(value: list[Any], path: str) -> list[str]:
+    for i, v in enumerate(value):
+        if type(v) is not str:
+            _check_str(v, f"{path}[{i}]")
+    return list(value)
+
+
+_SCALAR_CHECKERS: dict[Any, _Checker] = {
+    float: _check_float,
+    int: _check_int,
+    bool: _check_bool,
+    str: _check_str,
+    bytes: _check_bytes,
+}
+_CHECKERS: dict[Any, _Checker] = {}
+
+
+def _checker(hint: Any) -> _Checker:
+    """The checker of one type hint, built once."""
+    chk = _CHECKERS.get(hint)
+    if chk is None:
+        chk = _CHECKERS[hint] = _build_checker(hint)
+    return chk
+
+
+def _need(value: Any, kind: type, path: str, what: str) -> None:
+    if not isinstance(value, kind):
+        raise MessageError(path, f"expected {what}, got {type(value).__name__}", "wrong_type")
+
+
+def _build_checker(hint: Any) -> _Checker:
+    scalar = _SCALAR_CHECKERS.get(hint)
+    if scalar is not None:
+        return scalar
     origin = get_origin(hint)
     if origin is Literal:
         choices = get_args(hint)
-        if type(value) is not str or value not in choices:
-            raise MessageError(path, f"{value!r} not one of {list(choices)}", "unknown_value")
-        return value
+        allowed = frozenset(choices)
+
+        def check_literal(value: Any, path: str) -> Any:
+            if type(value) is not str or value not in allowed:
+                raise MessageError(path, f"{value!r} not one of {list(choices)}", "unknown_value")
+            return value
+
+        return check_literal
     if origin in (typing.Union, types.UnionType):
-        for arg in get_args(hint):
-            try:
-                return _check(value, arg, path)
-            except MessageError:
-                continue
-        raise MessageError(path, f"unexpected value {value!r}", "wrong_type")
+        options = get_args(hint)
+
+        def check_union(value: Any, path: str) -> Any:
+            for arg in options:
+                try:
+                    return _checker(arg)(value, path)
+                except MessageError:
+                    continue
+            raise MessageError(path, f"unexpected value {value!r}", "wrong_type")
+
+        return check_union
     if dataclasses.is_dataclass(hint):
-        if not isinstance(value, dict):
-            raise MessageError(path, f"expected a map, got {type(value).__name__}", "wrong_type")
-        return _from_wire(hint, value, path)
+        cls = typing.cast(type, hint)
+
+        def check_dataclass(value: Any, path: str) -> Any:
+            _need(value, dict, path, "a map")
+            return _from_wire(cls, value, path)
+
+        return check_dataclass
     if origin is list:
-        if not isinstance(value, list):
-            raise MessageError(path, f"expected an array, got {type(value).__name__}", "wrong_type")
         (item,) = get_args(hint)
         if item is float:
-            return _float_list(value, path)
-        if item is str and all(type(v) is str for v in value):
-            return list(value)
-        return [_check(v, item, f"{path}[{i}]") for i, v in enumerate(value)]
+
+            def check_float_list(value: Any, path: str) -> list[float]:
+                _need(value, list, path, "an array")
+                return _float_list(value, path)
+
+            return check_float_list
+        if item is str:
+
+            def check_str_list(value: Any, path: str) -> list[str]:
+                _need(value, list, path, "an array")
+                return _check_str_list(value, path)
+
+            return check_str_list
+
+        def check_list(value: Any, path: str) -> list[Any]:
+            _need(value, list, path, "an array")
+            item_check = _checker(item)
+            return [item_check(v, f"{path}[{i}]") for i, v in enumerate(value)]
+
+        return check_list
     if origin is dict:
-        if not isinstance(value, dict):
-            raise MessageError(path, f"expected a map, got {type(value).__name__}", "wrong_type")
         _, val_hint = get_args(hint)
-        out = {}
-        for k, v in value.items():
-            if not isinstance(k, str):
-                raise MessageError(path, f"map key {k!r} is not a string", "wrong_type")
-            out[k] = _check(v, val_hint, f"{path}.{k}")
-        return out
-    raise MessageError(path, f"unsupported field type {hint!r}")  # pragma: no cover
+
+        def check_dict(value: Any, path: str) -> dict[str, Any]:
+            _need(value, dict, path, "a map")
+            val_check = _checker(val_hint)
+            out = {}
+            for k, v in value.items():
+                if not isinstance(k, str):
+                    raise MessageError(path, f"map key {k!r} is not a string", "wrong_type")
+                out[k] = val_check(v, f"{path}.{k}")
+            return out
+
+        return check_dict
+
+    def unsupported(value: Any, path: str) -> Any:  # pragma: no cover
+        raise MessageError(path, f"unsupported field type {hint!r}")
+
+    return unsupported
+
+
+@dataclass(frozen=True)
+class _Plan:
+    """How to decode one dataclass: its fields' checkers and its length rules, built once."""
+
+    fields: tuple[tuple[str, _Checker], ...]
+    names: frozenset[str]
+    lengths: tuple[tuple[str, int], ...]
+    same_length: tuple[str, ...]
+    check_wire: bool
+
+
+_PLANS: dict[type, _Plan] = {}
+
+
+def _plan(cls: type) -> _Plan:
+    plan = _PLANS.get(cls)
+    if plan is None:
+        spec = _spec(cls)
+        plan = _PLANS[cls] = _Plan(
+            fields=tuple((name, _checker(hint)) for name, hint in spec),
+            names=frozenset(name for name, _ in spec),
+            lengths=tuple(getattr(cls, "_lengths", {}).items()),
+            same_length=tuple(getattr(cls, "_same_length", ())),
+            check_wire=callable(getattr(cls, "_check_wire", None)),
+        )
+    return plan
 
 
 def _from_wire(cls: type, data: Mapping[str, Any], path: str) -> Any:
-    spec = _spec(cls)
-    if len(data) > len(spec) or any(k not in cls.__dataclass_fields__ for k in data):
-        unknown = [k for k in data if k not in cls.__dataclass_fields__]
+    plan = _plan(cls)
+    if len(data) > len(plan.fields) or not plan.names.issuperset(data):
+        unknown = [k for k in data if k not in plan.names]
         raise MessageError(f"{path}.{unknown[0]}".lstrip("."), "unknown field", "unknown_field")
     kwargs = {}
-    for name, hint in spec:
-        if name not in data:
-            raise MessageError(f"{path}.{name}".lstrip("."), "missing field", "missing_field")
-        kwargs[name] = _check(data[name], hint, f"{path}.{name}" if path else name)
-    for name, n in getattr(cls, "_lengths", {}).items():
+    prefix = f"{path}." if path else ""
+    for name, check in plan.fields:
+        try:
+            value = data[name]
+        except KeyError:
+            raise MessageError(f"{prefix}{name}", "missing field", "missing_field") from None
+        kwargs[name] = check(value, prefix + name)
+    for name, n in plan.lengths:
         if len(kwargs[name]) != n:
-            raise MessageError(f"{path}.{name}".lstrip("."), f"expected {n} items", "wrong_length")
-    same = getattr(cls, "_same_length", ())
-    lengths = {name: len(kwargs[name]) for name in same}
-    if len(set(lengths.values())) > 1:
-        raise MessageError(path or cls.TYPE, f"array lengths differ: {lengths}", "wrong_length")
+            raise MessageError(f"{prefix}{name}", f"expected {n} items", "wrong_length")
+    if plan.same_length:
+        lengths = {name: len(kwargs[name]) for name in plan.same_length}
+        if len(set(lengths.values())) > 1:
+            raise MessageError(path or cls.TYPE, f"array lengths differ: {lengths}", "wrong_length")
     obj = cls(**kwargs)
-    check = getattr(obj, "_check_wire", None)
-    if check is not None:
-        check(path)
+    if plan.check_wire:
+        obj._check_wire(path)
     return obj
 
 
