@@ -7,6 +7,11 @@ run: the one-way latency of a raw Zenoh put of the same size between two process
 here, and the cost of encoding/decoding each message with the project's codec.
 
     python benchmarks/bench_stack_latency.py --seconds 20
+    python benchmarks/bench_stack_latency.py --seconds 20 --realtime   # as a robot PC runs it
+
+``--realtime`` gives the three loops ``[realtime] fifo_priority`` (the bridge above the IK
+above the gateway, as a robot's lower loops outrank the upper ones; needs root or
+``CAP_SYS_NICE``, else each service logs the refusal and the figures are the default ones).
 """
 
 from __future__ import annotations
@@ -17,8 +22,10 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 
@@ -36,6 +43,9 @@ from astro_teleop.common.messages import (
 from astro_teleop.common.runtime import Inbox
 from astro_teleop.common.zenoh_session import ZenohConfig, open_session
 from astro_teleop.services.launcher import die_with_parent
+
+REALTIME_PRIORITIES = {"bridge": 70, "ik": 60, "gateway": 50}
+"""``--realtime``: each loop's ``[realtime] fifo_priority``."""
 
 
 def _free_port() -> int:
@@ -104,7 +114,19 @@ def codec_us(msg: object, n: int = 2000) -> tuple[float, float]:
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seconds", type=float, default=20.0, help="observation time [s]")
+    parser.add_argument(
+        "--realtime",
+        action="store_true",
+        help=f"SCHED_FIFO for the bridge, IK and gateway ({REALTIME_PRIORITIES})",
+    )
     args = parser.parse_args()
+    configs = tempfile.TemporaryDirectory(prefix="bench-stack-")
+    service_args: dict[str, list[str]] = {name: [] for name in ("bridge", "ik", "gateway")}
+    if args.realtime:
+        for name, priority in REALTIME_PRIORITIES.items():
+            path = Path(configs.name) / f"{name}.toml"
+            path.write_text(f"[realtime]\nfifo_priority = {priority}\n")
+            service_args[name] = ["--config", str(path)]
     port = _free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
     keys = Keys()
@@ -121,9 +143,9 @@ def main() -> int:
                 [*cli, name, *flags, *extra], start_new_session=True, preexec_fn=die_with_parent
             )
             for name, extra in (
-                ("bridge", []),
-                ("ik", []),
-                ("gateway", []),
+                ("bridge", service_args["bridge"]),
+                ("ik", service_args["ik"]),
+                ("gateway", service_args["gateway"]),
                 ("preview", ["--port", str(_free_port())]),
             )
         ]
@@ -161,7 +183,8 @@ def main() -> int:
     cmd = [st.command_latency_ms for st in window if st.command_latency_ms >= 0]
     print(
         f"stack on loopback, {args.seconds:.0f} s with the scripted operator, "
-        f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}"
+        f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}, "
+        + (f"SCHED_FIFO {REALTIME_PRIORITIES}" if args.realtime else "normal scheduling")
     )
     print(f"{'stage':42s} {'p50 / p99 [ms]':>17s}")
     for service in ("gateway", "ik", "bridge"):

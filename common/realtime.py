@@ -1,23 +1,31 @@
-"""What a control loop asks of Linux: CPU affinity, SCHED_FIFO, a frozen garbage collector.
+"""What a service with a control loop asks of Linux: CPU affinity, SCHED_FIFO, a frozen
+garbage collector.
 
-Each measure is opt-in per service (``[realtime]``) and applied by the loop's own thread when
-it starts (:func:`apply_realtime`), which returns what each one did. A measure the system
-refuses is not an error: the loop runs without it, and the reason is logged once and kept in
-the outcome (``refused: ...``), so an operator sees why a robot PC misses deadlines.
+Each measure is opt-in per service (``[realtime]`` of the IK server, the robot bridge and the
+tracker gateway) and applied once by the service's process entry (:func:`apply_realtime`),
+from its main thread, after start-up (models, solvers, the driver) and before the Zenoh
+session opens. It returns what each one did. A measure the system refuses is not an error: the
+service runs without it, and the reason is logged once and kept in the outcome
+(``refused: ...``), so an operator sees why a robot PC misses deadlines. Services run inside
+another program (the tests) are left as that program scheduled them.
 
 - ``cpu_affinity``: ``os.sched_setaffinity`` for the whole process (Zenoh's threads too): keep
   the loop off the cores that other work (the preview's rendering, a browser) uses.
-- ``fifo_priority``: ``SCHED_FIFO`` for the loop's thread only (Linux schedules threads, and
-  ``sched_setscheduler(0, ...)`` applies to the calling one): it pre-empts every normal
-  process when it wakes. Needs root, ``CAP_SYS_NICE`` or an ``rtprio`` limit (``ulimit -r``);
-  containers drop that capability unless given ``cap_add: [SYS_NICE]``. The loop blocks
-  between ticks, so it never starves the rest; a Python thread's priority does not give it
-  the GIL sooner, though: Zenoh's callbacks in the same process still take turns with it.
+- ``fifo_priority``: ``SCHED_FIFO`` for the main thread, which every thread created after it
+  inherits: Zenoh's I/O threads and the callbacks that decode the loop's inputs, and the loop
+  itself. They pre-empt every normal process when they wake, so a tracker frame is received,
+  decoded and stepped without waiting for a core (a FIFO loop fed by normal-priority Zenoh
+  threads would still wait behind the rest of the machine for its input). The threads block
+  between messages and ticks, so they never starve the rest; a thread that does bulk work
+  (the bridge's camera thread) goes back to normal scheduling itself. Needs root,
+  ``CAP_SYS_NICE`` or an ``rtprio`` limit (``ulimit -r``); containers drop that capability
+  unless given ``cap_add: [SYS_NICE]``.
 - ``gc_freeze``: after start-up, ``gc.freeze()`` moves every object the start-up made (models,
   solvers, numpy arrays) into the permanent generation, so the collector's full passes in the
   loop no longer walk them.
 
-``benchmarks/bench_realtime.py`` measures what each one buys.
+``benchmarks/bench_realtime.py`` measures what each one buys for the IK loop alone, and
+``benchmarks/bench_stack_latency.py --realtime`` for the whole stack.
 """
 
 from __future__ import annotations
@@ -38,7 +46,7 @@ class RealtimeConfig:
 
     Attributes:
         cpu_affinity: CPUs the process may run on (``[]``: as started, usually all).
-        fifo_priority: ``SCHED_FIFO`` priority of the loop's thread, 1..99 (0: normal
+        fifo_priority: ``SCHED_FIFO`` priority of the service's threads, 1..99 (0: normal
             scheduling).
         gc_freeze: freeze the objects of the start-up out of the garbage collector's reach.
     """
@@ -61,8 +69,9 @@ class RealtimeConfig:
 
 
 def apply_realtime(cfg: RealtimeConfig, loop_name: str) -> dict[str, str]:
-    """Apply ``cfg`` from the loop's own thread; returns each measure's outcome (``on``,
-    ``off`` or ``refused: <reason>``), logging what was refused."""
+    """Apply ``cfg`` to the calling thread and the threads it starts afterwards (the process,
+    for affinity); returns each measure's outcome (``on``, ``off`` or ``refused: <reason>``),
+    logging what was refused."""
     out = {"cpu_affinity": "off", "sched_fifo": "off", "gc_freeze": "off"}
     if cfg.cpu_affinity:
         try:

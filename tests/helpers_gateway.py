@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from astro_teleop.common.messages import ControllerInput, Pose
+from astro_teleop.common.rotations import rot_z, rt_to_pose
 from astro_teleop.services.tracker_gateway.robot_neutral import RobotNeutral, astro_fallback
 from astro_teleop.services.tracker_gateway.sources.base import RawTrackerSample
-from astro_teleop.services.tracker_gateway.transforms import rot_z, rt_to_pose
 
 TRACKERS = ("head", "left", "right", "waist")
 

@@ -12,6 +12,11 @@ from helpers_gateway import TRACKERS, ScaledOperator, random_rotation, sample
 from astro_teleop.common.config import ConfigError, from_mapping
 from astro_teleop.common.messages import Pose
 from astro_teleop.common.robot_model import TeleopConfig
+from astro_teleop.common.rotations import (
+    matrix_to_quat,
+    pose_to_rt,
+    rotation_angle,
+)
 from astro_teleop.services.tracker_gateway.calibration import (
     CalibrationError,
     compute_calibration,
@@ -24,11 +29,6 @@ from astro_teleop.services.tracker_gateway.robot_neutral import astro_fallback, 
 from astro_teleop.services.tracker_gateway.sources.scripted import (
     ScriptedMotion,
     ScriptedSourceConfig,
-)
-from astro_teleop.services.tracker_gateway.transforms import (
-    matrix_to_quat,
-    pose_to_rt,
-    rotation_angle,
 )
 
 

@@ -12,6 +12,7 @@ import pytest
 from astro_teleop.common.clock import SteppedClock
 from astro_teleop.common.config import ConfigError
 from astro_teleop.common.messages import Pose
+from astro_teleop.common.rotations import quat_to_matrix, rotation_angle
 from astro_teleop.services.tracker_gateway.recording import (
     RecordingError,
     TrackerRecorder,
@@ -25,7 +26,6 @@ from astro_teleop.services.tracker_gateway.sources.scripted import (
     ScriptedSource,
     ScriptedSourceConfig,
 )
-from astro_teleop.services.tracker_gateway.transforms import quat_to_matrix, rotation_angle
 
 TRACKERS = ("head", "left", "right", "waist")
 

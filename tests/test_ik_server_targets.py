@@ -12,12 +12,8 @@ from astro_teleop.common.messages import (
     TrackerFrame,
     TrackerPose,
 )
-from astro_teleop.services.ik_server.targets import (
-    TargetShaper,
-    TaskBinding,
-    pose_to_se3,
-    se3_to_pose,
-)
+from astro_teleop.common.rotations import pose_to_se3, se3_to_pose
+from astro_teleop.services.ik_server.targets import TargetShaper, TaskBinding
 
 BINDINGS = [
     TaskBinding("left_hand", "left", "left_arm"),
@@ -146,5 +142,5 @@ def test_pose_conversion_round_trips_and_normalises() -> None:
     p.orientation_xyzw = [2 * v for v in p.orientation_xyzw]
     assert _same(T, pose_to_se3(p))
     p.orientation_xyzw = [0.0, 0.0, 0.0, 0.0]
-    with pytest.raises(ValueError, match="degenerate"):
+    with pytest.raises(ValueError, match="no direction"):
         pose_to_se3(p)

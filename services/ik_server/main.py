@@ -32,6 +32,7 @@ def load_config(args: argparse.Namespace):
 
 
 def run(args: argparse.Namespace) -> int:
+    from astro_teleop.common.realtime import apply_realtime
     from astro_teleop.common.robot_model import load_robot, resolve_robot_config
     from astro_teleop.common.runtime import setup_logging, shutdown_event
     from astro_teleop.common.zenoh_session import open_session
@@ -41,6 +42,8 @@ def run(args: argparse.Namespace) -> int:
     config = load_config(args)
     robot = load_robot(resolve_robot_config(config.robot_config, config.network.robot_id))
     server = IkServer(config, robot)
+    # After start-up, before Zenoh's threads exist: they inherit the scheduling.
+    server.realtime = apply_realtime(config.realtime, "IK")
     with shutdown_event() as stop, open_session(config.zenoh) as session:
         server.run(session, stop)
     log.info("IK server stopped")

@@ -37,8 +37,8 @@ from astro_teleop.common.messages import (
     now_ns,
 )
 from astro_teleop.common.node import Output, ServiceNode
-from astro_teleop.common.realtime import apply_realtime
 from astro_teleop.common.robot_model import RobotModel
+from astro_teleop.common.rotations import se3_to_pose
 from astro_teleop.common.runtime import (
     Inbox,
     LatencyStats,
@@ -48,7 +48,7 @@ from astro_teleop.common.runtime import (
 )
 from astro_teleop.services.ik_server.config import IkServerConfig
 from astro_teleop.services.ik_server.ik import TeleopIk
-from astro_teleop.services.ik_server.targets import TargetShaper, TaskBinding, se3_to_pose
+from astro_teleop.services.ik_server.targets import TargetShaper, TaskBinding
 
 log = logging.getLogger("astro_teleop.ik")
 
@@ -147,7 +147,7 @@ class IkServer:
         self.latency = LatencyStats()
         self.counters = IkServerCounters()
         self.realtime: dict[str, str] = {}
-        """What each real-time measure did when the loop started (:func:`apply_realtime`)."""
+        """What each real-time measure did at the process's start (``apply_realtime``)."""
         self.q_cmd: np.ndarray | None = None
         self._tracking = False
         self._last_tracker_seq = -1
@@ -247,7 +247,6 @@ class IkServer:
             self.config.rate_hz,
             self.keys.root,
         )
-        self.realtime = apply_realtime(self.config.realtime, "IK loop")
         loop = RateLoop(self.config.rate_hz, stop)
         next_prev = next_grasp = 0.0
         last_grasps: list[GraspIntent] | None = None

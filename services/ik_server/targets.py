@@ -28,26 +28,10 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 
-import numpy as np
 import pinocchio as pin
 
-from astro_teleop.common.messages import OperatorState, Pose, TrackerFrame
-
-
-def pose_to_se3(pose: Pose) -> pin.SE3:
-    """Wire pose (position [m], quaternion xyzw) -> pin.SE3 (quaternion normalised)."""
-    x, y, z, w = pose.orientation_xyzw
-    quat = pin.Quaternion(w, x, y, z)
-    norm = quat.norm()
-    if not np.isfinite(norm) or norm < 1e-9:
-        raise ValueError("degenerate quaternion")
-    quat.normalize()
-    return pin.SE3(quat.matrix(), np.asarray(pose.position_m, dtype=float))
-
-
-def se3_to_pose(T: pin.SE3) -> Pose:
-    q = pin.Quaternion(T.rotation)
-    return Pose(position_m=T.translation.tolist(), orientation_xyzw=[q.x, q.y, q.z, q.w])
+from astro_teleop.common.messages import OperatorState, TrackerFrame
+from astro_teleop.common.rotations import pose_to_se3
 
 
 def _mean_frame(A: pin.SE3, B: pin.SE3) -> pin.SE3:

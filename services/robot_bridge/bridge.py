@@ -108,6 +108,8 @@ class RobotBridge:
         )
         self.guard = _make_guard(config, robot_model)
         self.keys = config.network.keys()
+        self.realtime: dict[str, str] = {}
+        """What each real-time measure did at the process's start (``apply_realtime``)."""
         self._session = session
         self.validator = CommandValidator(
             self.spec, config.max_command_age_ms, config.position_tolerance_rad

@@ -50,11 +50,15 @@ ERROR_LOG_PERIOD_S = 5.0
 
 def _lower_priority(niceness: int) -> None:
     """Raise this thread's nice value by ``niceness`` (never needs a privilege; Linux threads
-    have their own; elsewhere it is the process's, so it is skipped)."""
+    have their own; elsewhere it is the process's, so it is skipped). A thread created in a
+    ``SCHED_FIFO`` process (``[realtime] fifo_priority``) inherits it, which nice does not
+    touch: it first goes back to normal scheduling."""
     if not sys.platform.startswith("linux"):
         return
     tid = threading.get_native_id()
     try:
+        if os.sched_getscheduler(0) != os.SCHED_OTHER:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
         os.setpriority(
             os.PRIO_PROCESS, tid, min(19, os.getpriority(os.PRIO_PROCESS, tid) + niceness)
         )

@@ -9,6 +9,7 @@ from astro_teleop.common.config import ConfigError
 from astro_teleop.common.frame_stamp import LAYOUT as STAMP_LAYOUT
 from astro_teleop.common.keys import Keys
 from astro_teleop.common.messages import MAX_IMAGE_SIDE_PX
+from astro_teleop.common.realtime import RealtimeConfig
 from astro_teleop.common.runtime import ServiceBase
 from astro_teleop.services.robot_bridge.drivers import parse_driver_options
 
@@ -104,6 +105,8 @@ class BridgeConfig(ServiceBase):
             follows only commands that do not decrease the clearance (pulling out).
         driver: the ``[driver]`` table.
         camera: the ``[camera]`` table.
+        realtime: what the control loop asks of Linux (``[realtime]``: CPU affinity,
+            SCHED_FIFO, gc.freeze; :mod:`astro_teleop.common.realtime`).
     """
 
     robot_config: str = ""
@@ -117,6 +120,7 @@ class BridgeConfig(ServiceBase):
     collision_release_m: float = 0.010
     driver: DriverConfig = field(default_factory=DriverConfig)
     camera: CameraConfig = field(default_factory=CameraConfig)
+    realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
 
     def __post_init__(self) -> None:
         for name in (

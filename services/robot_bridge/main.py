@@ -44,6 +44,7 @@ def bridge_overrides(args: argparse.Namespace) -> dict[str, Any]:
 def run(args: argparse.Namespace) -> int:
     """Serve until SIGINT/SIGTERM. Exit codes: 0 stopped, 2 bad config, 3 driver unavailable."""
     from astro_teleop.common.config import ConfigError, load_toml
+    from astro_teleop.common.realtime import apply_realtime
     from astro_teleop.common.robot_model import load_robot, resolve_robot_config
     from astro_teleop.common.runtime import setup_logging, shutdown_event
     from astro_teleop.services.robot_bridge.bridge import SWITCH_INTERVAL_S, RobotBridge
@@ -59,6 +60,8 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         log.error("bad configuration: %s", exc)
         return 2
+    # After start-up, before Zenoh's threads exist: they inherit the scheduling.
+    bridge.realtime = apply_realtime(config.realtime, "bridge")
     with shutdown_event() as stop:
         try:
             bridge.run(stop)

@@ -48,15 +48,15 @@ import numpy as np
 
 from astro_teleop.common.config import ConfigError, from_mapping, to_mapping
 from astro_teleop.common.messages import TRACKER_NAMES, Pose, now_ns
-from astro_teleop.services.tracker_gateway.robot_neutral import RobotNeutral
-from astro_teleop.services.tracker_gateway.sources.base import RawTrackerSample
-from astro_teleop.services.tracker_gateway.transforms import (
+from astro_teleop.common.rotations import (
     matrix_to_quat,
     pose_to_rt,
     quat_to_matrix,
     rot_z,
     yaw_of,
 )
+from astro_teleop.services.tracker_gateway.robot_neutral import RobotNeutral
+from astro_teleop.services.tracker_gateway.sources.base import RawTrackerSample
 
 FORMAT = "astro-teleop-calibration"
 VERSION = 1

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from astro_teleop.common.config import ConfigError, require_positive
+from astro_teleop.common.realtime import RealtimeConfig
 from astro_teleop.common.runtime import ServiceBase
 from astro_teleop.services.tracker_gateway.input_mapping import JOINT_SETS
 from astro_teleop.services.tracker_gateway.sources import KNOWN_SOURCES
@@ -247,6 +248,9 @@ class GatewayConfig(ServiceBase):
     """Diagnostics rate [Hz]."""
     record: str = ""
     """Record every raw sample to this file ("" = off); ``--record FILE``."""
+    realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
+    """What the sample loop asks of Linux (CPU affinity, SCHED_FIFO, gc.freeze;
+    :mod:`astro_teleop.common.realtime`)."""
 
     def __post_init__(self) -> None:
         if not 0.1 <= self.diagnostics_hz <= 50.0:

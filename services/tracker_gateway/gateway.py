@@ -120,6 +120,8 @@ class TrackerGateway:
     ) -> None:
         self.config = config
         self.keys = config.network.keys()
+        self.realtime: dict[str, str] = {}
+        """What each real-time measure did at the process's start (``apply_realtime``)."""
         self.robot = robot if robot is not None else robot_neutral_for(config)
         self.layouts: dict[str, Layout] = load_layouts(config.input.layouts_file or None)
         if config.input.layout and config.input.layout not in self.layouts:

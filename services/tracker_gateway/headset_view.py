@@ -42,6 +42,7 @@ from astro_teleop.common.messages import (
     now_ns,
 )
 from astro_teleop.common.robot_model import RobotModel
+from astro_teleop.common.rotations import matrix_to_quat
 from astro_teleop.common.runtime import Inbox, Received
 from astro_teleop.services.mr_preview.robot import PreviewRobot
 from astro_teleop.services.mr_preview.scene import RobotPoser
@@ -49,7 +50,6 @@ from astro_teleop.services.mr_preview.shapes import (
     KINDS,
     LayerPlacement,
     ShapeLayer,
-    rotations_to_wxyz,
     unit_meshes,
 )
 from astro_teleop.services.tracker_gateway.config import VIEWS, HeadsetViewConfig
@@ -327,7 +327,7 @@ class ViewStream:
             self._solid.update(self._solid.q_from(msg.names, msg.position_rad))
             p, q = self.scene.placement(self._solid)
             eye = self._solid.frame_pose(self.scene.eye_frame)
-            eye_q = _quat_xyzw(eye.rotation)
+            eye_q = matrix_to_quat(eye.rotation).tolist()
             body["solid"] = {
                 "msg_seq": msg.header.seq,
                 "stamp_ns": msg.header.stamp_ns,
@@ -399,9 +399,3 @@ class ViewStream:
             )
             self.feed.count("camera_frame")
         return out
-
-
-def _quat_xyzw(R: np.ndarray) -> list[float]:
-    """Unit quaternion ``[x, y, z, w]`` (w >= 0) of a rotation matrix."""
-    w, x, y, z = rotations_to_wxyz(np.asarray(R, dtype=float))
-    return [float(x), float(y), float(z), float(w)]

@@ -69,6 +69,7 @@ def overrides_from(args: argparse.Namespace) -> dict[str, Any]:
 
 def run(args: argparse.Namespace) -> int:
     setup_logging(args.log_level)
+    from astro_teleop.common.realtime import apply_realtime
     from astro_teleop.services.tracker_gateway.config import GatewayConfig
     from astro_teleop.services.tracker_gateway.gateway import TrackerGateway
     from astro_teleop.services.tracker_gateway.sources import create_source
@@ -84,6 +85,8 @@ def run(args: argparse.Namespace) -> int:
     except TrackerSourceError as exc:
         log.error("tracker source failed: %s", exc)
         return 1
+    # After start-up, before Zenoh's threads exist: they inherit the scheduling.
+    gateway.realtime = apply_realtime(config.realtime, "gateway")
     with shutdown_event() as stop:
         try:
             gateway.run(stop)

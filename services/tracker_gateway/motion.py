@@ -2,15 +2,16 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 
 import numpy as np
 
 from astro_teleop.common.messages import Pose, TrackerPose
+from astro_teleop.common.rotations import pose_to_rt, rt_to_pose
 from astro_teleop.services.tracker_gateway.calibration import Calibration
 from astro_teleop.services.tracker_gateway.config import ScalingConfig, WorkspaceConfig
 from astro_teleop.services.tracker_gateway.sources.base import RawTrackerSample
-from astro_teleop.services.tracker_gateway.transforms import pose_to_rt, rt_to_pose
 
 TRACKER_JOINT_SET = {"head": "head", "left": "left_arm", "right": "right_arm", "waist": "torso"}
 """Which operator joint set each tracker commands (its motion scale)."""
@@ -62,8 +63,8 @@ class PoseMapper:
             pose = sample.poses.get(name)
             if pose is None:
                 continue
-            values = np.asarray([*pose.position_m, *pose.orientation_xyzw], dtype=float)
-            if not np.all(np.isfinite(values)) or np.linalg.norm(values[3:]) < 1e-6:
+            q = pose.orientation_xyzw
+            if not all(map(math.isfinite, (*pose.position_m, *q))) or math.hypot(*q) < 1e-6:
                 self.invalid += 1
                 continue
             out.append(

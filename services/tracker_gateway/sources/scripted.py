@@ -43,12 +43,12 @@ import numpy as np
 from astro_teleop.common.clock import WALL_CLOCK, Clock
 from astro_teleop.common.config import ConfigError
 from astro_teleop.common.messages import ControllerInput, Pose, TrackerName, now_ns
+from astro_teleop.common.rotations import rot_z, rpy_matrix, rt_to_pose
 from astro_teleop.services.tracker_gateway.sources.base import (
     RawTrackerSample,
     TrackerSource,
     register_source,
 )
-from astro_teleop.services.tracker_gateway.transforms import rot_z, rpy_matrix, rt_to_pose
 
 TRACKERS: tuple[TrackerName, ...] = ("head", "left", "right", "waist")
 
@@ -292,7 +292,10 @@ class ScriptedSource(TrackerSource):
             self._next_seq = current
         seq = self._next_seq
         self._next_seq += 1
-        sample = self.motion.sample_at(seq * period, seq=seq, sensed_ns=now_ns())
+        sample = self.motion.sample_at(seq * period, seq=seq)
+        # A runtime's sample is sensed when its poses exist: making up the script's poses is
+        # this source's sensor, not the pipeline the latency figures measure.
+        sample.sensed_ns = now_ns()
         self._apply_overrides(sample)
         self.emitted += 1
         return sample
