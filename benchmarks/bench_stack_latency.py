@@ -17,6 +17,7 @@ above the gateway, as a robot's lower loops outrank the upper ones; needs root o
 from __future__ import annotations
 
 import argparse
+import itertools
 import os
 import signal
 import socket
@@ -28,6 +29,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+import zenoh
 
 from astro_teleop.common.keys import Keys
 from astro_teleop.common.messages import (
@@ -46,6 +48,11 @@ from astro_teleop.services.launcher import die_with_parent
 
 REALTIME_PRIORITIES = {"bridge": 70, "ik": 60, "gateway": 50}
 """``--realtime``: each loop's ``[realtime] fifo_priority``."""
+
+
+OBSERVE_STATE_EVERY = 5
+"""The observer decodes one joint state in this many (100 of the bridge's 500 Hz): its own
+decoding is load on the same two cores as the stack it measures."""
 
 
 def _free_port() -> int:
@@ -157,7 +164,13 @@ def main() -> int:
                 dg: Inbox[Diagnostics] = Inbox(
                     Diagnostics, drops, on_message=lambda r: diags.__setitem__(r.msg.service, r.msg)
                 )
-                s.declare_subscriber(keys.joint_state, js.on_sample)
+                arrivals = itertools.count()
+
+                def observe_state(sample: zenoh.Sample) -> None:
+                    if next(arrivals) % OBSERVE_STATE_EVERY == 0:
+                        js.on_sample(sample)
+
+                s.declare_subscriber(keys.joint_state, observe_state)
                 s.declare_subscriber(keys.all_diagnostics, dg.on_sample)
                 s.declare_subscriber(
                     keys.joint_command,

@@ -393,6 +393,26 @@ def test_whole_stack_emulated_controllers_drive_the_simulated_robot(
             assert p.returncode == 0, f"{name} exited {p.returncode}:\n{outputs[name][-2000:]}"
 
 
+def _why_still(obs: Any) -> str:
+    """What the stack said while the arm did not move: the latest frame's ages and operator
+    state, the IK's and the gateway's diagnostics."""
+    rec = obs.trackers.latest()
+    frame = "no tracker frame"
+    if rec is not None:
+        f = rec.msg
+        age_ms = (rec.received_ns - min(tp.sensed_ns for tp in f.trackers if tp.valid)) / 1e6
+        frame = (
+            f"frame seq {f.header.seq}: sensed {age_ms:.0f} ms before it arrived, trackers "
+            f"{[tp.name for tp in f.trackers if tp.valid]}, operator {f.operator}"
+        )
+    diags = {
+        name: (d.status, d.counters, {k: v for k, v in d.values.items() if "pair:" not in k})
+        for name, d in obs.diagnostics.items()
+        if name in ("ik", "gateway")
+    }
+    return f"{frame}; diagnostics {diags}"
+
+
 def _drive_whole_stack(headset: EmulatedHeadset, obs: Any) -> None:
     def op() -> Any:
         rec = obs.trackers.latest()
@@ -441,7 +461,7 @@ def _drive_whole_stack(headset: EmulatedHeadset, obs: Any) -> None:
     obs.wait(lambda: right_arm_range(t) > 0.1, 6.0)
     time.sleep(0.3)
     moved = right_arm_range(t)
-    assert moved > 0.05, f"right arm moved only {moved:.3f} rad"
+    assert moved > 0.05, f"right arm moved only {moved:.3f} rad; {_why_still(obs)}"
     right = [right[0], right[1], right[2] - 0.15]
 
     # Hold A (clutch right arm) and bring the controller back: the arm holds.

@@ -26,8 +26,9 @@ at their current poses, so it causes no jump either.
 from __future__ import annotations
 
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
+import numpy as np
 import pinocchio as pin
 
 from astro_teleop.common.messages import OperatorState, TrackerFrame
@@ -41,8 +42,25 @@ def _mean_frame(A: pin.SE3, B: pin.SE3) -> pin.SE3:
 
 @dataclass
 class _Anchor:
+    """A task engaged with its tracker at ``tracker`` and its frame at ``robot``: from then on
+    the target is the robot pose moved by the tracker's displacement (rotation about the
+    frame, translation in the base frame)."""
+
     tracker: pin.SE3
     robot: pin.SE3
+    rotation_offset: np.ndarray = field(init=False)
+    """``R_tracker0^T R_robot0``: target rotation = ``R_tracker R_tracker0^T R_robot0``."""
+    translation_offset: np.ndarray = field(init=False)
+    """``p_robot0 - p_tracker0`` [m]: target position = ``p_tracker + offset``."""
+
+    def __post_init__(self) -> None:
+        self.rotation_offset = self.tracker.rotation.T @ self.robot.rotation
+        self.translation_offset = self.robot.translation - self.tracker.translation
+
+    def target(self, tracker: pin.SE3) -> pin.SE3:
+        return pin.SE3(
+            tracker.rotation @ self.rotation_offset, tracker.translation + self.translation_offset
+        )
 
 
 @dataclass
@@ -113,7 +131,7 @@ class TargetShaper:
             if anchor is None:
                 anchor = _Anchor(tracker=tracker, robot=current[b.task])
                 self._anchors[b.task] = anchor
-            targets[b.task] = self._relative(anchor, tracker)
+            targets[b.task] = anchor.target(tracker)
         self._apply_hand_lock(live and op.hand_lock, targets, poses, current)
         self.targets = targets
         return targets
@@ -131,12 +149,6 @@ class TargetShaper:
                         continue
             self._converted_frame, self._converted_poses = frame, poses
         return self._converted_poses
-
-    @staticmethod
-    def _relative(anchor: _Anchor, tracker: pin.SE3) -> pin.SE3:
-        dR = tracker.rotation @ anchor.tracker.rotation.T
-        p = anchor.robot.translation + (tracker.translation - anchor.tracker.translation)
-        return pin.SE3(dR @ anchor.robot.rotation, p)
 
     @property
     def locked_relative(self) -> pin.SE3 | None:

@@ -5,6 +5,7 @@
 // Binary frames (msgpack: robot_geometry, robot_pose, camera_frame) go to onBinary.
 
 import { decode } from "@msgpack/msgpack";
+import { RoundTrip } from "./round_trip.js";
 
 export const PROTOCOL_VERSION = 1;
 const CLIENT = "astro-teleop-webxr/1";
@@ -25,6 +26,7 @@ export class Link {
     this.seq = 0;
     this.pingId = 0;
     this.pingTimer = null;
+    this.roundTrip = new RoundTrip();
     this.takeover = false;
   }
 
@@ -96,7 +98,7 @@ export class Link {
         if (this.displayRateHz) this.sendDisplay(this.displayRateHz, true);
         break;
       case "status": this.state.status = msg; break;
-      case "pong": this.state.rttMs = performance.now() - msg.t_ms; break;
+      case "pong": this.state.rttMs = this.roundTrip.add(performance.now() - msg.t_ms); break;
       case "refused":
         this.state.refused = msg.reason;
         this.state.refusedCode = msg.code || "";
