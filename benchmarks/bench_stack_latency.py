@@ -9,9 +9,12 @@ here, and the cost of encoding/decoding each message with the project's codec.
     python benchmarks/bench_stack_latency.py --seconds 20
     python benchmarks/bench_stack_latency.py --seconds 20 --realtime   # as a robot PC runs it
 
-``--realtime`` gives the three loops ``[realtime] fifo_priority`` (the bridge above the IK
-above the gateway, as a robot's lower loops outrank the upper ones; needs root or
-``CAP_SYS_NICE``, else each service logs the refusal and the figures are the default ones).
+``--realtime`` runs the three loops as a robot PC would (``[realtime]`` of each service):
+``fifo_priority`` with the bridge above the IK above the gateway, as a robot's lower loops
+outrank the upper ones, and ``cpu_affinity`` with the robot's loop on the first CPU and the
+teleoperation pipeline (gateway, then IK) on the last, so a bridge tick never pre-empts an IK
+step halfway. SCHED_FIFO needs root or ``CAP_SYS_NICE``: refused, each service logs it and
+runs on with normal scheduling.
 """
 
 from __future__ import annotations
@@ -48,6 +51,17 @@ from astro_teleop.services.launcher import die_with_parent
 
 REALTIME_PRIORITIES = {"bridge": 70, "ik": 60, "gateway": 50}
 """``--realtime``: each loop's ``[realtime] fifo_priority``."""
+
+
+def realtime_layout() -> dict[str, str]:
+    """``--realtime``: each service's ``[realtime]`` table (priority and CPU) as TOML."""
+    cpus = sorted(os.sched_getaffinity(0))
+    cpu = {"bridge": cpus[0], "ik": cpus[-1], "gateway": cpus[-1]}
+    return {
+        name: f"[realtime]\nfifo_priority = {priority}\n"
+        + (f"cpu_affinity = [{cpu[name]}]\n" if len(cpus) > 1 else "")
+        for name, priority in REALTIME_PRIORITIES.items()
+    }
 
 
 OBSERVE_STATE_EVERY = 5
@@ -124,15 +138,15 @@ def main() -> int:
     parser.add_argument(
         "--realtime",
         action="store_true",
-        help=f"SCHED_FIFO for the bridge, IK and gateway ({REALTIME_PRIORITIES})",
+        help="SCHED_FIFO and CPU pinning for the bridge, IK and gateway (see above)",
     )
     args = parser.parse_args()
     configs = tempfile.TemporaryDirectory(prefix="bench-stack-")
     service_args: dict[str, list[str]] = {name: [] for name in ("bridge", "ik", "gateway")}
     if args.realtime:
-        for name, priority in REALTIME_PRIORITIES.items():
+        for name, table in realtime_layout().items():
             path = Path(configs.name) / f"{name}.toml"
-            path.write_text(f"[realtime]\nfifo_priority = {priority}\n")
+            path.write_text(table)
             service_args[name] = ["--config", str(path)]
     port = _free_port()
     endpoint = f"tcp/127.0.0.1:{port}"
@@ -197,7 +211,16 @@ def main() -> int:
     print(
         f"stack on loopback, {args.seconds:.0f} s with the scripted operator, "
         f"{os.cpu_count()} cores, load {os.getloadavg()[0]:.1f}, "
-        + (f"SCHED_FIFO {REALTIME_PRIORITIES}" if args.realtime else "normal scheduling")
+        + (
+            "realtime: "
+            + ", ".join(
+                f"{name} FIFO {REALTIME_PRIORITIES[name]}"
+                + (f" CPU {table.split('[')[-1].split(']')[0]}" if "cpu_affinity" in table else "")
+                for name, table in realtime_layout().items()
+            )
+            if args.realtime
+            else "normal scheduling"
+        )
     )
     print(f"{'stage':42s} {'p50 / p99 [ms]':>17s}")
     for service in ("gateway", "ik", "bridge"):
