@@ -6,7 +6,6 @@ and it exports to episodes that hold what was recorded."""
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import subprocess
 import threading
@@ -39,18 +38,7 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> Path:
             with RecorderWatch(endpoint) as watch:
                 assert watch.alive.wait(60.0), "the recorder never came up"
                 for name in ("bridge", "ik", "gateway"):
-                    services.append(
-                        spawn(
-                            [
-                                *CLI,
-                                name,
-                                *net,
-                                *_realtime(name, out.parent),
-                                "--log-level",
-                                "WARNING",
-                            ]
-                        )
-                    )
+                    services.append(spawn([*CLI, name, *net, "--log-level", "WARNING"]))
                 assert watch.wait_for(
                     lambda d: d.counters.get("received:joint_command", 0) > 0, 120.0
                 ), f"the IK never commanded: {watch.latest}"
@@ -61,22 +49,6 @@ def session(tmp_path_factory: pytest.TempPathFactory) -> Path:
     assert recorder.returncode == 0, rec_log[-3000:]
     assert all(p.returncode == 0 for p in services), "\n".join(log[-2000:] for log in logs)
     return out
-
-
-REALTIME_PRIORITY = {"bridge": 70, "ik": 60, "gateway": 50}
-"""The session's loops run as on a robot PC where this machine permits SCHED_FIFO (root). With a
-core kept busy and normal scheduling, the IK stalled past its re-anchor gap 10 times in 20 s,
-and a rerun cannot tell which joint state each of those restarts used, nor the exact time step
-of each step next to a stall: the recording is then not reproducible to 1e-7 rad."""
-
-
-def _realtime(service: str, folder: Path) -> list[str]:
-    """``--config`` giving ``service`` its SCHED_FIFO priority, where permitted ([] if not)."""
-    if os.geteuid() != 0:
-        return []
-    cfg = folder / f"{service}.toml"
-    cfg.write_text(f"[realtime]\nfifo_priority = {REALTIME_PRIORITY[service]}\n")
-    return ["--config", str(cfg)]
 
 
 def _rerun(*args: str) -> subprocess.CompletedProcess[str]:

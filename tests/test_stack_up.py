@@ -29,7 +29,14 @@ def test_up_runs_the_whole_stack_moves_the_robot_and_stops_within_2s() -> None:
             assert obs.wait(lambda: all_services_alive(obs), 60.0), obs.alive
             assert obs.wait(lambda: robot_moves(obs), 30.0), "scripted operator never moved it"
             assert obs.wait(lambda: http_ok(f"http://127.0.0.1:{web}/"), 30.0)
-            assert obs.wait(lambda: {"ik", "bridge"} <= obs.diagnostics.keys(), 5.0)
+            # A service's first diagnostics go out as its loop starts, before a rate is measured.
+            assert obs.wait(
+                lambda: all(
+                    name in obs.diagnostics and obs.diagnostics[name].header.seq >= 1
+                    for name in ("ik", "bridge")
+                ),
+                5.0,
+            ), obs.diagnostics.keys()
             ik, bridge = obs.diagnostics["ik"], obs.diagnostics["bridge"]
             # Rates are measured in benchmarks; here only a gross stall fails (shared 2-core VMs).
             assert ik.rate_hz > 50.0, ik
