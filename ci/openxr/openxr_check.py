@@ -626,8 +626,17 @@ def main() -> int:
                     f"source_running = {watch.value('source_running')}, "
                     f"{watch.frame_count} TrackerFrames so far",
                 )
+                # The IK is the last up (it loads its compiled kernels; with a core busy that
+                # took 10 s): the robot follows it only from then on.
+                t_ik = time.monotonic()
+                following = wait_for(lambda: bool(watch.following), 120.0, 0.2)
+                checks.check(
+                    following,
+                    "ik: the bridge follows its commands",
+                    f"after {time.monotonic() - t_ik:.1f} s",
+                )
                 checks.took("stack")
-                if not running:
+                if not (running and following):
                     return 1
                 checks.part("drive")
                 drive(checks, remote, watch, "drive")
