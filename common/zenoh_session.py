@@ -46,6 +46,9 @@ DEFAULT_INGRESS_MAX_RATE_HZ: dict[str, float] = {
 may legitimately send two messages within a fraction of a millisecond (a catch-up, a test), and
 Zenoh's rate limit would drop the second, newer one."""
 INGRESS_RULE_ID = "astro_teleop_ingress_max_rate"
+ZENOH_MAX_QUEUE_BATCHES = 64
+"""Longest transmission queue allowed per priority [batches]: each batch is up to 64 KiB, per
+link and priority, once used."""
 
 
 @dataclass
@@ -88,6 +91,12 @@ class ZenohConfig:
             message per batch gets in: ``benchmarks/bench_flood.py``'s 10 000 msg/s of garbage
             reached the preview's Python ~5x less often. A table given here replaces the
             defaults; empty: no limit.
+        tx_queue_batches: batches each priority's transmission queue holds per link
+            (``transport/link/tx/queue/size``, every priority). Zenoh's default, 2, drops a
+            put when two express messages still wait for the link after 1 ms
+            (``wait_before_drop``): with a core busy, a starved Zenoh thread lost 1.4 % of the
+            IK's commands and 0.3 % of the bridge's states, to every subscriber. A longer queue
+            delays them by the stall instead (each batch is allocated only when used) [count].
         tls: this process's certificate for mutual TLS (``[zenoh.tls]``; ``--certs DIR``).
             Set: the mode must be ``client`` or ``router`` and every endpoint ``tls/``.
     """
@@ -104,11 +113,17 @@ class ZenohConfig:
     ingress_max_rate_hz: dict[str, float] = field(
         default_factory=lambda: dict(DEFAULT_INGRESS_MAX_RATE_HZ)
     )
+    tx_queue_batches: int = 16
     tls: ZenohTls = field(default_factory=ZenohTls)
 
     def __post_init__(self) -> None:
         if self.tls.enabled:
             self._check_secure_links()
+        if not 1 <= self.tx_queue_batches <= ZENOH_MAX_QUEUE_BATCHES:
+            raise ConfigError(
+                "tx_queue_batches",
+                f"must be in 1..{ZENOH_MAX_QUEUE_BATCHES}, got {self.tx_queue_batches}",
+            )
         if self.max_message_bytes < ZENOH_BATCH_BYTES:
             raise ConfigError(
                 "max_message_bytes",
@@ -162,6 +177,11 @@ def build_zenoh_config(cfg: ZenohConfig) -> zenoh.Config:
     }
     conf.insert_json5("connect/retry", json.dumps(retry))
     conf.insert_json5("transport/link/rx/max_message_size", json.dumps(cfg.max_message_bytes))
+    sizes = json.loads(conf.get_json("transport/link/tx/queue/size"))
+    conf.insert_json5(
+        "transport/link/tx/queue/size",
+        json.dumps(dict.fromkeys(sizes, cfg.tx_queue_batches)),
+    )
     conf.insert_json5("transport/shared_memory/enabled", json.dumps(cfg.shared_memory))
     if cfg.tls.enabled:
         tls = cfg.tls.zenoh_json(listen=bool(cfg.listen))

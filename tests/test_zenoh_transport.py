@@ -12,6 +12,7 @@ import zenoh
 from netutil import loopback_router, peer_config
 
 from astro_teleop.common.clock import SteppedClock
+from astro_teleop.common.config import ConfigError
 from astro_teleop.common.keys import Keys
 from astro_teleop.common.messages import DropCounter, JointState, SequenceCounter, encode
 from astro_teleop.common.runtime import Inbox, Publisher, RateLoop
@@ -59,6 +60,21 @@ def test_session_config_has_no_multicast_and_explicit_endpoints(tmp_path: Path) 
     conf = build_zenoh_config(ZenohConfig(mode="peer", config_file=str(f)))
     assert json.loads(conf.get_json("transport/link/tx/batch_size")) == 8192
     assert json.loads(conf.get_json("mode")) == "peer"
+
+
+def test_every_priority_queues_tx_queue_batches_and_a_bad_length_names_the_key() -> None:
+    # Zenoh's default of 2 batches dropped 1.4 % of the IK's commands, for every subscriber,
+    # whenever its sending thread was starved for a millisecond (a core busy).
+    default = json.loads(zenoh.Config().get_json("transport/link/tx/queue/size"))
+    assert set(default.values()) == {2}
+    sizes = json.loads(build_zenoh_config(ZenohConfig()).get_json("transport/link/tx/queue/size"))
+    assert sizes == dict.fromkeys(default, 16)
+    sizes = json.loads(
+        build_zenoh_config(ZenohConfig(tx_queue_batches=4)).get_json("transport/link/tx/queue/size")
+    )
+    assert set(sizes.values()) == {4}
+    with pytest.raises(ConfigError, match=r"tx_queue_batches.*1\.\.64, got 0"):
+        ZenohConfig(tx_queue_batches=0)
 
 
 def test_inbox_keeps_latest_and_drops_malformed_and_out_of_order() -> None:
