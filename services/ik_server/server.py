@@ -12,8 +12,10 @@ state, so it never commands a jump nor catches up on a gap.
 from __future__ import annotations
 
 import logging
+import math
 import threading
 import time
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -106,6 +108,30 @@ class IkServerCounters:
     """Control periods the loop missed altogether (a step or a stall longer than a period)."""
 
 
+class CurrentPoses(Mapping[str, pin.SE3]):
+    """Each task frame's base-frame pose at ``q`` (:meth:`TeleopIk.task_poses`), computed on
+    first access: the shaper reads them only when a task (re-)anchors or the lock engages, so
+    the other steps save the forward kinematics."""
+
+    def __init__(self, ik: TeleopIk, q: np.ndarray) -> None:
+        self._ik, self._q = ik, q
+        self._poses: dict[str, pin.SE3] | None = None
+
+    def _all(self) -> dict[str, pin.SE3]:
+        if self._poses is None:
+            self._poses = self._ik.task_poses(self._q)
+        return self._poses
+
+    def __getitem__(self, task: str) -> pin.SE3:
+        return self._all()[task]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._all())
+
+    def __len__(self) -> int:
+        return len(self._all())
+
+
 class IkServer:
     """The IK server's main loop; ``run(stop)`` until ``stop`` is set."""
 
@@ -166,7 +192,7 @@ class IkServer:
                 )
         radius = self.config.max_tracker_distance_m
         for i, t in enumerate(frame.trackers):
-            r = float(np.linalg.norm(t.pose.position_m))
+            r = math.hypot(*t.pose.position_m)
             if r > radius:
                 raise MessageError(
                     f"trackers[{i}].pose.position_m",
@@ -177,8 +203,14 @@ class IkServer:
         newest_ok = now + int(self.config.clock_tolerance_ms * 1e6)
         oldest_ok = now - int(self.config.tracker_timeout_ms * 1e6)
         h = frame.header
+        sensed = [t.sensed_ns for t in frame.trackers]
+        if (
+            oldest_ok <= min(h.stamp_ns, h.origin_ns, *sensed)
+            and max(h.stamp_ns, h.origin_ns, *sensed) <= newest_ok
+        ):
+            return
         stamps = [("header.stamp_ns", h.stamp_ns), ("header.origin_ns", h.origin_ns)]
-        stamps += [(f"trackers[{i}].sensed_ns", t.sensed_ns) for i, t in enumerate(frame.trackers)]
+        stamps += [(f"trackers[{i}].sensed_ns", t_ns) for i, t_ns in enumerate(sensed)]
         for where, t_ns in stamps:
             if t_ns > newest_ok:
                 raise MessageError(
@@ -373,8 +405,7 @@ class IkServer:
     def _step(self, frame: TrackerFrame | None, fresh: bool, dt_s: float | None = None):
         """One IK step over ``dt_s`` [s] (default: one control period) from ``q_cmd``."""
         q = self.q_cmd
-        current = self.ik.task_poses(q)
-        targets = self.shaper.update(frame, current, fresh)
+        targets = self.shaper.update(frame, CurrentPoses(self.ik, q), fresh)
         relative = self.shaper.locked_relative
         if relative is not None and self.hand_lock_task:
             targets = {**targets, self.hand_lock_task: relative}
