@@ -719,6 +719,133 @@ def _from_wire(cls: type, data: Mapping[str, Any], path: str) -> Any:
     return obj
 
 
+# --------------------------------------------------------------------------- fast decoding
+# The checkers above build a path string for every field they visit, so that an error can name
+# where it is. A valid message needs none of that. Each class therefore also gets a decoder
+# generated from its type hints: straight-line code, the scalar checks inline, no path. It
+# accepts exactly what the checkers accept (``tests/test_messages.py`` compares the two on
+# mutated messages); whenever it refuses anything, ``decode`` runs the checkers, whose
+# MessageError names the field, so errors are unchanged.
+
+
+class _RefusedError(Exception):
+    """A fast decoder refused a value: the checkers take over to say where and why."""
+
+
+def _fast_floats(value: Any) -> list[float]:
+    if type(value) is not list:
+        raise _RefusedError
+    out = []
+    for v in value:
+        t = type(v)
+        if t is not float:
+            if t is not int:
+                raise _RefusedError
+            v = float(v)
+        if v - v != 0.0:  # inf and nan
+            raise _RefusedError
+        out.append(v)
+    return out
+
+
+def _fast_strs(value: Any) -> list[str]:
+    if type(value) is not list:
+        raise _RefusedError
+    for v in value:
+        if type(v) is not str:
+            raise _RefusedError
+    return list(value)
+
+
+_FAST: dict[type, typing.Callable[[Any], Any]] = {}
+
+
+def _fast_decoder(cls: type) -> typing.Callable[[Any], Any]:
+    """The generated decoder of ``cls`` (wire map -> instance; raises on anything invalid)."""
+    fn = _FAST.get(cls)
+    if fn is None:
+        fn = _FAST[cls] = _generate_fast_decoder(cls)
+    return fn
+
+
+def _fast_value(hint: Any, expr: str, env: dict[str, Any], lines: list[str], var: str) -> None:
+    """Append the lines that check ``expr`` against ``hint`` and bind the result to ``var``."""
+    add = lines.append
+    if hint is float:
+        add(f"    {var} = {expr}")
+        add(f"    if type({var}) is not float:")
+        add(f"        if type({var}) is not int: raise _RefusedError")
+        add(f"        {var} = float({var})")
+        add(f"    if {var} - {var} != 0.0: raise _RefusedError")
+    elif hint in (int, bool, str, bytes):
+        add(f"    {var} = {expr}")
+        add(f"    if type({var}) is not {hint.__name__}: raise _RefusedError")
+    elif get_origin(hint) is Literal:
+        env[f"{var}_allowed"] = frozenset(get_args(hint))
+        add(f"    {var} = {expr}")
+        add(f"    if type({var}) is not str or {var} not in {var}_allowed: raise _RefusedError")
+    elif dataclasses.is_dataclass(hint):
+        env[f"{var}_decode"] = _fast_decoder(typing.cast(type, hint))
+        add(f"    {var} = {var}_decode({expr})")
+    elif get_origin(hint) is list and get_args(hint)[0] is float:
+        add(f"    {var} = _fast_floats({expr})")
+    elif get_origin(hint) is list and get_args(hint)[0] is str:
+        add(f"    {var} = _fast_strs({expr})")
+    elif get_origin(hint) is list:
+        env[f"{var}_item"] = _fast_item(get_args(hint)[0])
+        add(f"    {var} = {expr}")
+        add(f"    if type({var}) is not list: raise _RefusedError")
+        add(f"    {var} = [{var}_item(v) for v in {var}]")
+    elif get_origin(hint) is dict:
+        env[f"{var}_item"] = _fast_item(get_args(hint)[1])
+        add(f"    {var} = {expr}")
+        add(f"    if type({var}) is not dict: raise _RefusedError")
+        add(f"    for k in {var}:")
+        add("        if type(k) is not str: raise _RefusedError")
+        add(f"    {var} = {{k: {var}_item(v) for k, v in {var}.items()}}")
+    else:  # unions and anything rarer: the checker itself, its error turned into a refusal
+        env[f"{var}_check"] = _checker(hint)
+        add(f"    {var} = {var}_check({expr}, '')")
+
+
+def _fast_item(hint: Any) -> typing.Callable[[Any], Any]:
+    """A one-value fast check of ``hint`` (list items, map values)."""
+    env: dict[str, Any] = {"_RefusedError": _RefusedError, "_fast_floats": _fast_floats,
+                           "_fast_strs": _fast_strs}  # fmt: skip
+    lines = ["def item(x):"]
+    _fast_value(hint, "x", env, lines, "v")
+    lines.append("    return v")
+    exec("\n".join(lines), env)  # source built above from type hints only
+    return typing.cast(typing.Callable[[Any], Any], env["item"])
+
+
+def _generate_fast_decoder(cls: type) -> typing.Callable[[Any], Any]:
+    plan = _plan(cls)
+    env: dict[str, Any] = {"_RefusedError": _RefusedError, "_fast_floats": _fast_floats,
+                           "_fast_strs": _fast_strs, "cls": cls, "names": plan.names}  # fmt: skip
+    lines = [
+        "def decode_fast(d):",
+        "    if type(d) is not dict or d.keys() != names: raise _RefusedError",
+    ]
+    hints = dict(_spec(cls))
+    for i, (name, _) in enumerate(plan.fields):
+        _fast_value(hints[name], f"d[{name!r}]", env, lines, f"f{i}")
+    for name, n in plan.lengths:
+        i = [f for f, _ in plan.fields].index(name)
+        lines.append(f"    if len(f{i}) != {n}: raise _RefusedError")
+    if plan.same_length:
+        idx = [[f for f, _ in plan.fields].index(name) for name in plan.same_length]
+        lens = ", ".join(f"len(f{i})" for i in idx)
+        lines.append(f"    if len({{{lens}}}) > 1: raise _RefusedError")
+    args = ", ".join(f"{name}=f{i}" for i, (name, _) in enumerate(plan.fields))
+    lines.append(f"    obj = cls({args})")
+    if plan.check_wire:
+        lines.append("    obj._check_wire('')")
+    lines.append("    return obj")
+    exec("\n".join(lines), env)  # source built above from type hints only
+    return typing.cast(typing.Callable[[Any], Any], env["decode_fast"])
+
+
 def decode(payload: bytes | bytearray | memoryview, expected: type | None = None) -> Any:
     """Decode msgpack bytes into a message dataclass; raise :class:`MessageError` if invalid.
 
@@ -749,7 +876,10 @@ def decode(payload: bytes | bytearray | memoryview, expected: type | None = None
         )
     if expected is not None and cls is not expected:
         raise MessageError("type", f"expected {expected.TYPE!r}, got {tag!r}", "wrong_message_type")
-    return _from_wire(cls, data, "")
+    try:
+        return _fast_decoder(cls)(data)
+    except Exception:  # _RefusedError, or a _check_wire's MessageError: the checkers say where
+        return _from_wire(cls, data, "")
 
 
 class DropCounter:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 from typing import get_args
@@ -394,3 +395,87 @@ def test_drop_counter_counts_each_rejection_by_reason() -> None:
         "rejected_not_msgpack": 1,
         "rejected_wrong_schema": 1,
     }
+
+
+_ODD_VALUES = [
+    None,
+    True,
+    0,
+    -1,
+    2**70,
+    1.5,
+    math.nan,
+    math.inf,
+    "",
+    "left",
+    b"\xff\xd8\xff",
+    [],
+    [1.0],
+    {},
+    {"a": 1},
+]
+
+
+def _leaf_paths(data: object, path: tuple = ()) -> list[tuple]:
+    """Every value's path (map keys and list indices) in a wire map, containers included."""
+    out = [path] if path else []
+    if isinstance(data, dict):
+        for k, v in data.items():
+            if not path and k in ("type", "schema"):
+                continue
+            out += _leaf_paths(v, (*path, k))
+    elif isinstance(data, list):
+        for i, v in enumerate(data):
+            out += _leaf_paths(v, (*path, i))
+    return out
+
+
+def _mutations(wire: dict) -> list[dict]:
+    """The wire map as sent, and with each value replaced by each odd value, each map key
+    removed, and an unknown key added to each map."""
+    out = [wire]
+    for where in _leaf_paths(wire):
+        parent_path, last = where[:-1], where[-1]
+        for action in [*_ODD_VALUES, "remove", "add"]:
+            mutated = copy.deepcopy(wire)
+            node = mutated
+            for part in parent_path:
+                node = node[part]
+            if action == "remove":
+                if not isinstance(node, dict):
+                    continue
+                del node[last]
+            elif action == "add":
+                if not isinstance(node, dict):
+                    continue
+                node["unexpected"] = 1
+            else:
+                node[last] = copy.deepcopy(action)
+            out.append(mutated)
+    return out
+
+
+@settings(max_examples=40, deadline=None)
+@given(any_message())
+def test_the_generated_decoder_accepts_exactly_what_the_checkers_accept(msg) -> None:
+    """``decode`` runs a generated decoder first and the field checkers only when it refuses:
+    on a valid message and on every single mutation of it (each value replaced by each odd
+    value, each key removed, a key added), whatever the generated decoder returns is what the
+    checkers return, and whatever it refuses the checkers refuse too (so every error still
+    names its field)."""
+    wire = _raw(msg)
+    cls = m.MESSAGE_TYPES[wire.pop("type")]
+    wire.pop("schema")
+    for case in _mutations(wire):
+        try:
+            fast = m._fast_decoder(cls)(copy.deepcopy(case))
+        except Exception:  # refused: decode falls back to the checkers
+            fast = None
+        try:
+            slow = m._from_wire(cls, copy.deepcopy(case), "")
+        except m.MessageError:
+            slow = None
+        if fast is not None:
+            assert slow == fast and type(slow) is type(fast), case
+        else:
+            assert slow is None, f"the generated decoder refused what the checkers accept: {case}"
