@@ -7,7 +7,8 @@ Every service (gateway, IK server, bridge, preview) goes through a :class:`Servi
   payloads over ``MAX_MESSAGE_BYTES`` before parsing; Zenoh's transport caps them before that),
   schema, the consumer's own checks (limits, stamps), per-run ordering and bounded sequence
   jumps, one publisher per exclusive key, and the lease of one commander per key. Every
-  rejection is counted by reason.
+  rejection is counted by reason. ``newest_only`` subscriptions (a consumer that reads a fast
+  key now and then) leave every sample but the newest in Zenoh, unread.
 - ``publisher(key)``: encoded messages, dropped rather than queued under congestion.
 - the service's liveliness token (``announce()``, once it is ready to serve), and a
   :class:`~astro_teleop.common.runtime.LivelinessWatch` of every service's token, which leases
@@ -98,9 +99,19 @@ class ServiceNode:
         if self._on_liveliness is not None:
             self._on_liveliness(sample)
 
-    def subscribe(self, key: str, inbox: I) -> I:
-        """Deliver ``key``'s samples to ``inbox`` (its rules apply); returns the inbox."""
-        self._declared.append(self.session.declare_subscriber(key, inbox.on_sample))
+    def subscribe(self, key: str, inbox: I, newest_only: bool = False) -> I:
+        """Deliver ``key``'s samples to ``inbox`` (its rules apply); returns the inbox.
+
+        ``newest_only``: Zenoh keeps just the newest sample (a ring of one) and ``inbox``
+        takes it when :meth:`~astro_teleop.common.runtime.Inbox.latest` is called, so a
+        consumer that reads a 500 Hz key a few times a second runs no Python for the samples
+        it never reads (those are not counted, drops included; its ``event`` never fires)."""
+        if newest_only:
+            sub = self.session.declare_subscriber(key, zenoh.handlers.RingChannel(1))
+            inbox.pull_from(sub)
+        else:
+            sub = self.session.declare_subscriber(key, inbox.on_sample)
+        self._declared.append(sub)
         self._inboxes[key.removeprefix(f"{self.keys.root}/")] = inbox
         return inbox
 

@@ -263,6 +263,12 @@ class Inbox(Generic[M]):
         self.source_restarts = 0
         self.event = threading.Event()
         self.count = 0
+        self._ring: Any = None  # a newest-only subscription's ring (``pull_from``)
+
+    def pull_from(self, ring: Any) -> None:
+        """Take samples from ``ring`` (a Zenoh subscriber with a ring handler, ``try_recv``)
+        when :meth:`latest` is called, instead of being called back on every sample."""
+        self._ring = ring
 
     def on_sample(self, sample: zenoh.Sample) -> None:
         """Zenoh subscriber callback. An oversize payload is refused before it is copied."""
@@ -326,6 +332,10 @@ class Inbox(Generic[M]):
         return rec
 
     def latest(self) -> Received[M] | None:
+        if self._ring is not None:
+            sample = self._ring.try_recv()
+            if sample is not None:
+                self.on_sample(sample)
         with self._lock:
             return self._latest
 

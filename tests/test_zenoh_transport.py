@@ -15,6 +15,7 @@ from astro_teleop.common.clock import SteppedClock
 from astro_teleop.common.config import ConfigError
 from astro_teleop.common.keys import Keys
 from astro_teleop.common.messages import DropCounter, JointState, SequenceCounter, encode
+from astro_teleop.common.node import ServiceNode
 from astro_teleop.common.runtime import Inbox, Publisher, RateLoop
 from astro_teleop.common.zenoh_session import ZenohConfig, build_zenoh_config, open_session
 
@@ -102,6 +103,45 @@ def test_inbox_keeps_latest_and_drops_malformed_and_out_of_order() -> None:
         assert drops.counts.get("out_of_order", 0) >= 1
         assert drops.counts.get("malformed_joint_state", 0) == 2
         sub.undeclare()
+
+
+def test_a_newest_only_subscription_decodes_just_the_newest_sample_when_read() -> None:
+    keys = Keys()
+    drops = DropCounter()
+    inbox: Inbox[JointState] = Inbox(JointState, drops)
+    decoded: list[int] = []
+    inbox.on_message = lambda rec: decoded.append(rec.msg.header.seq)
+    with (
+        loopback_router() as (_, ep),
+        open_session(peer_config(ep)) as a,
+        open_session(peer_config(ep)) as b,
+        ServiceNode(b, keys, "gateway", 2.0) as node,
+    ):
+        node.subscribe(keys.joint_state, inbox, newest_only=True)
+        pub = Publisher(a, keys.joint_state)
+        seq = SequenceCounter("bridge/0")
+        assert _wait(lambda: (pub.put(_state(seq)), inbox.latest() is not None)[1])
+        decoded.clear()
+        sent = [_state(seq) for _ in range(200)]
+        for msg in sent:
+            pub.put(msg)
+        newest = sent[-1].header.seq
+        reads = 0
+
+        def read_newest() -> bool:
+            nonlocal reads
+            reads += 1
+            rec = inbox.latest()
+            return rec is not None and rec.msg.header.seq == newest
+
+        assert _wait(read_newest)
+        # Each read decodes at most the one sample Zenoh kept: never the 199 in between.
+        assert decoded[-1] == newest and len(decoded) <= reads < 200, (decoded, reads)
+        assert decoded == sorted(decoded)
+        # The newest is still checked: a malformed one is dropped and counted when read.
+        a.put(keys.joint_state, b"\x00garbage")
+        assert _wait(lambda: (inbox.latest(), drops.counts.get("malformed_joint_state", 0))[1])
+        assert inbox.latest().msg.header.seq == newest  # type: ignore[union-attr]
 
 
 def test_peer_opens_before_its_router_and_connects_when_it_appears() -> None:

@@ -313,6 +313,7 @@ class TrackerGateway:
         self.robot_state = node.subscribe(
             self.keys.joint_state,
             Inbox(JointState, self.drops, validate=scene.check_joint_state, exclusive=True),
+            newest_only=True,  # read per headset frame: the other 500 Hz states stay in Zenoh
         )
         ik = node.subscribe(
             self.keys.ik_preview,
@@ -353,8 +354,11 @@ class TrackerGateway:
             self.robot_state = None
             self.feed = self.headset_feed(node, source)
             if self.robot_state is None:
+                # Read for the operator feedback only (10 Hz): newest only, so the bridge's
+                # 500 Hz states cost this loop nothing (decoding each held the GIL ~20 % of
+                # the time, in the way of the frames).
                 self.robot_state = node.subscribe(
-                    self.keys.joint_state, Inbox(JointState, self.drops)
+                    self.keys.joint_state, Inbox(JointState, self.drops), newest_only=True
                 )
             robot_state = self.robot_state
             node.announce()
