@@ -363,7 +363,8 @@ class IkServer:
         gap_ns = 0 if self._last_tick_ns is None else t_ns - self._last_tick_ns
         self._last_tick_ns = t_ns
         held = self._robot_held.is_set()
-        self._robot_held.clear()
+        if held:
+            self._robot_held.clear()
         if self.q_cmd is not None and (held or gap_ns > self.config.reanchor_gap_ms * 1e6):
             # The robot held (watchdog, fault, lost commander) or this loop stalled: what the
             # operator did meanwhile is not caught up on; restart from where the robot is.
@@ -383,7 +384,7 @@ class IkServer:
             self.ready.set()
             self.counters.restarts += 1
             log.info("starting from the measured joint state")
-        elif np.max(np.abs(self.q_cmd - q_meas)) > self.config.resync_threshold_rad:
+        elif np.abs(self.q_cmd - q_meas).max() > self.config.resync_threshold_rad:
             # Continue from where the robot is. If it is still following, it only lags (its
             # acceleration limit): keep the anchors, so the operator's mapping does not drift.
             # If it held (watchdog, fault), re-anchor: it resumes from where it stopped.

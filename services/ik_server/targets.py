@@ -96,6 +96,11 @@ class TargetShaper:
         self.locked = False
         self._converted_frame: TrackerFrame | None = None
         self._converted_poses: dict[str, pin.SE3] = {}
+        by_task = {b.task: b.tracker for b in bindings}
+        self._hand_tracker_names = (
+            (by_task[hand_tasks[0]], by_task[hand_tasks[1]]) if hand_tasks is not None else None
+        )
+        """The trackers of the (left, right) hand tasks, or None."""
 
     def reset(self) -> None:
         """Forget every anchor (the robot holds until tasks re-engage)."""
@@ -157,12 +162,6 @@ class TargetShaper:
             return None
         return self._lock.left0.inverse() * self._lock.right0
 
-    def _hand_trackers(self) -> tuple[str, str] | None:
-        if self.hand_tasks is None:
-            return None
-        by_task = {b.task: b.tracker for b in self.bindings}
-        return by_task[self.hand_tasks[0]], by_task[self.hand_tasks[1]]
-
     def _apply_hand_lock(
         self,
         want: bool,
@@ -170,8 +169,9 @@ class TargetShaper:
         poses: Mapping[str, pin.SE3],
         current: Mapping[str, pin.SE3],
     ) -> None:
-        trackers = self._hand_trackers()
-        if trackers is None or self.hand_tasks is None:
+        trackers = self._hand_tracker_names
+        if trackers is None or self.hand_tasks is None or not (want or self._lock is not None):
+            self.locked = False
             return
         lt, rt = self.hand_tasks
         both = lt in targets and rt in targets
