@@ -17,7 +17,9 @@ worker times its solver step alone. One pinocchio + coal scorer checks every tra
 minimum signed distance, joint-limit and velocity-limit excess, acceleration, mean
 palm-to-target distance, failed solves. A reference whose venv cannot be built (no network)
 is skipped with the reason. How each reference is configured: ``docs/ik.md`` ("References:
-placo, mink, pink") and each worker's docstring.
+placo, mink, pink") and each worker's docstring. The ``floor`` row is our IK again, timed on
+the pinocchio, coal and piqp calls of each step only (``ik_refs/floor_worker.py``): what any
+Python step over those libraries costs at least.
 
 Part 2, in process (``--no-in-process`` skips it): TeleopIk and pink as before, interleaved
 step by step in this process, their commands also fed, as the IK server sends them
@@ -33,7 +35,7 @@ SelfCollisionBarrier over all checked pairs, solver piqp. Differences pink canno
 its tasks move all joints (no per-task joint sets), its costs are in the frame's local axes,
 its barrier is a CBF inequality rather than a cost.
 
-Run:  python benchmarks/bench_ik_vs_pink.py [--refs pink,placo,mink] [--steps 1500]
+Run:  python benchmarks/bench_ik_vs_pink.py [--refs floor,pink,placo,mink] [--steps 1500]
       [--block-steps 300] [--dt 0.004] [--safety-margin-m 0.02] [--no-in-process]
 Prints the references' table (step times of both modes and the ratios to ours, the scorer's
 checks), each solver's versions and configuration notes, then the in-process table, plus

@@ -140,6 +140,27 @@ def test_our_ik_through_the_worker_protocol(
     assert worker.proc.returncode == 0
 
 
+def test_the_floor_worker_follows_our_trajectory_and_times_only_library_calls(
+    problem: protocol.Problem, script: tuple[np.ndarray, list[str]]
+) -> None:
+    """The floor (``floor_worker``) steps our IK, so its trajectory is ours bit for bit, and
+    it times its replay of each step's pinocchio, coal and piqp calls (positive)."""
+    targets, _ = script
+    q0 = np.asarray(problem.q0)
+    with start_worker("ours", problem, log=False) as ours:
+        ours.reset(q0)
+        expected = ours.block(q0, targets)
+    with start_worker("floor", problem, log=False) as floor:
+        assert floor.ready is not None and floor.ready.solver == "floor"
+        floor.reset(q0)
+        block = floor.block(q0, targets)
+        np.testing.assert_array_equal(block.q, expected.q)
+        assert (block.step_times_s > 0.0).all() and block.ok.all()
+        result = floor.step(q0, targets[0])
+        assert result.ok and result.step_time_s > 0.0
+    assert floor.proc.returncode == 0
+
+
 def test_comparison_skips_an_unbuildable_reference(
     ik_astro: RobotModel,
     script: tuple[np.ndarray, list[str]],

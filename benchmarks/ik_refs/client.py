@@ -58,6 +58,7 @@ class WorkerSpec:
 
 WORKERS: dict[str, WorkerSpec] = {
     "ours": WorkerSpec("ik_refs.ours_worker", None),
+    "floor": WorkerSpec("ik_refs.floor_worker", None),
     "pink": WorkerSpec("ik_refs.pink_worker", None),
     "placo": WorkerSpec("ik_refs.placo_worker", "placo"),
     "mink": WorkerSpec("ik_refs.mink_worker", "mink"),

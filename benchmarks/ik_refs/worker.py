@@ -57,6 +57,9 @@ class IkSolver(ABC):
         benchmark)."""
         self.n_pairs = 0
         """Collision pairs the solver checks."""
+        self.own_time_s: float | None = None
+        """Set by :meth:`step` of a solver that times part of its step itself (the floor):
+        reported instead of the step's wall time [s]."""
 
     @abstractmethod
     def versions(self) -> dict[str, str]:
@@ -98,10 +101,14 @@ def run_block(solver: IkSolver, q0: np.ndarray, targets: np.ndarray) -> BlockRes
     for k in range(n):
         t0 = time.perf_counter()
         q, solved = solver.step(q, prepared[k])
-        times_s[k] = time.perf_counter() - t0
+        times_s[k] = _step_time_s(solver, time.perf_counter() - t0)
         q_out[k] = q
         ok[k] = 1.0 if solved else 0.0
     return BlockResult(q=q_out, step_times_s=times_s, ok=ok)
+
+
+def _step_time_s(solver: IkSolver, wall_s: float) -> float:
+    return wall_s if solver.own_time_s is None else solver.own_time_s
 
 
 def handle(solver: IkSolver | None, message: Message) -> Message:
@@ -112,7 +119,7 @@ def handle(solver: IkSolver | None, message: Message) -> Message:
         prepared = solver.prepare(message.targets)
         t0 = time.perf_counter()
         q_next, ok = solver.step(message.q, prepared)
-        step_time_s = time.perf_counter() - t0
+        step_time_s = _step_time_s(solver, time.perf_counter() - t0)
         return StepResult(q_next=np.asarray(q_next, float), step_time_s=step_time_s, ok=ok)
     if isinstance(message, Block):
         gc.collect()
