@@ -276,6 +276,8 @@ class JointCommand:
         position_rad: commanded joint positions [rad] (within limits by construction).
         velocity_rad_s: commanded joint velocities (feed-forward) [rad/s].
         source_seq: ``header.seq`` of the tracker frame this command was computed from (-1: none).
+        state_seq: ``header.seq`` of the joint state the IK's step started from, the latest
+            it had accepted (-1: none), so a recording says which one it was (``rerun``).
     """
 
     TYPE: ClassVar[str] = "joint_command"
@@ -284,6 +286,7 @@ class JointCommand:
     position_rad: list[float]
     velocity_rad_s: list[float]
     source_seq: int = -1
+    state_seq: int = -1
 
     _same_length: ClassVar[tuple[str, ...]] = ("names", "position_rad", "velocity_rad_s")
 

@@ -147,6 +147,7 @@ def test_stale_out_of_order_and_malformed_commands_do_not_resume_fresh_ones_do()
             "position_rad": [float("nan")] * spec.n,
             "velocity_rad_s": nan.velocity_rad_s,
             "source_seq": -1,
+            "state_seq": -1,
         }
         rig.send_raw(msgpack.packb(body))  # NaN: does not decode
         rig.send(joint_command(spec, far[:-1], seq + 12, names=list(spec.joint_names[:-1])))

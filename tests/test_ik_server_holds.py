@@ -127,3 +127,14 @@ def test_after_the_robot_held_the_ik_reanchors(rig: Rig) -> None:
     fastest = _chase(rig, rig.tick(modes=("holding", "following")))
     assert rig.ik.counters.reanchors == 1
     assert fastest < 1e-6, f"the IK caught up after the hold at {fastest:.2f} rad/s"
+
+
+def test_each_step_names_the_joint_state_it_started_from(rig: Rig) -> None:
+    """The command carries ``state_seq``: the state the step synced on, the latest accepted
+    (the re-run feeds exactly up to it), not one that arrived after the step began."""
+    rig.tick(modes=("following", "following", "following"))
+    assert rig.ik._state_seq == rig.state_seq - 1, "the latest state at the step's start"
+    rig.state("following")  # arrives after the step: the next step names it
+    assert rig.ik._state_seq == rig.state_seq - 2
+    rig.tick()
+    assert rig.ik._state_seq == rig.state_seq - 1

@@ -200,3 +200,25 @@ def test_the_guard_rules() -> None:
     ).allowed
     assert not judge({"bridge/0 run 1": "my_new_robot"}, True, SIM).allowed  # unknown = real
     assert not judge({"bridge/0 run 1": None}, True, SIM).allowed
+
+
+def test_the_rerun_takes_a_starved_recorder_s_late_stamps_back_to_the_arrival() -> None:
+    """A recorder starved of CPU logs some messages late (up to 144 ms measured, a core
+    busy): the re-run feeds each input at the earlier of its log time and its publish time
+    plus its topic's usual delay, so those land where the IK received them; the others keep
+    their log time. A constant offset between the machines' clocks is taken up too."""
+    from astro_teleop.services.recorder.offline_ik import arrival_times
+    from astro_teleop.services.recorder.reader import Recorded
+
+    def rec(topic: str, published: int, logged: int) -> Recorded:
+        return Recorded(topic, logged, published, b"", "msgpack", "astro_teleop.JointState.v1")
+
+    clock_offset = 7_000_000_000  # the recorder's clock 7 s ahead of the publishers'
+    inputs = [rec("a/joint_state", t, t + clock_offset + 300_000) for t in range(0, 10**8, 10**6)]
+    inputs[40] = rec("a/joint_state", 40 * 10**6, 40 * 10**6 + clock_offset + 120_000_000)  # late
+    inputs.append(rec("a/trackers", 5 * 10**6, 5 * 10**6 + clock_offset + 250_000))
+    inputs.append(rec("a/trackers", 0, 1234))  # no publish time (not a stamped message)
+    got = arrival_times(inputs)
+    assert got[40] == 40 * 10**6 + clock_offset + 300_000, "the late one, back at its arrival"
+    assert got[:40] == [r.log_time_ns for r in inputs[:40]]
+    assert got[-2] == inputs[-2].log_time_ns and got[-1] == 1234

@@ -170,6 +170,8 @@ class IkServer:
         self._robot_mode = ""
         self._last_tick_ns: int | None = None
         self._commanded_tracker_seq: int | None = None
+        self._state_seq = -1
+        """``header.seq`` of the joint state the current step started from."""
         self.latency = LatencyStats()
         self.counters = IkServerCounters()
         self.realtime: dict[str, str] = {}
@@ -316,6 +318,7 @@ class IkServer:
                     position_rad=self.q_cmd.tolist(),  # type: ignore[union-attr]
                     velocity_rad_s=step.qdot.tolist(),
                     source_seq=frame.header.seq if frame is not None else -1,
+                    state_seq=self._state_seq,
                 )
             )
             self.latency.add_ns("ik_step", t_start, t_done)
@@ -360,6 +363,7 @@ class IkServer:
                 self.shaper.reset()
             return False
         q_meas = np.asarray(rec.msg.position_rad)
+        self._state_seq = rec.msg.header.seq
         gap_ns = 0 if self._last_tick_ns is None else t_ns - self._last_tick_ns
         self._last_tick_ns = t_ns
         held = self._robot_held.is_set()

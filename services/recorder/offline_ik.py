@@ -38,6 +38,7 @@ import numpy as np
 from astro_teleop.common.messages import (
     Diagnostics,
     JointCommand,
+    JointState,
     MessageError,
     TrackerFrame,
     decode,
@@ -51,6 +52,9 @@ from astro_teleop.services.recorder.reader import Recorded
 
 DEFAULT_STEP_NS = 1_000_000
 """Step time assumed when the recording has no IK diagnostics [ns]."""
+LOOK_AHEAD_NS = 1_000_000_000
+"""How far past a step's estimated start a frame or state it used is looked for [ns] (one the
+IK had before the recorder logged it)."""
 RESTART_WINDOW_NS = (20_000_000, 10_000_000)
 """Joint states considered for a restart: received from this long before the previous
 command's stamp to this long after the restarting command's [ns] (margins for the recorder
@@ -166,6 +170,36 @@ def recorded_clock() -> Iterator[_RecordedClock]:
         server_module.now_ns = original  # type: ignore[assignment]
 
 
+def _header_seq(payload: bytes) -> int:
+    """``header.seq`` of a recorded joint state, -1 if it does not decode."""
+    try:
+        return int(decode(payload, JointState).header.seq)
+    except MessageError:
+        return -1
+
+
+def arrival_times(inputs: list[Recorded]) -> list[int]:
+    """When the IK received each recorded input, estimated [ns].
+
+    The recorder's receive time (``log_time_ns``) is the IK's, give or take the transit,
+    while the recorder keeps up; a starved recorder (niced, a core busy) stamps some messages
+    tens of ms late (up to 144 ms measured). The publisher's stamp (``publish_time_ns``, the
+    header's) plus the topic's usual delay (the median of ``log - publish``, which also takes
+    up a constant offset between the two machines' clocks) does not lag. So: the earlier of
+    the two."""
+    delays: dict[str, list[int]] = {}
+    for r in inputs:
+        if r.publish_time_ns > 0:
+            delays.setdefault(r.topic, []).append(r.log_time_ns - r.publish_time_ns)
+    usual = {topic: int(np.median(d)) for topic, d in delays.items()}
+    return [
+        min(r.log_time_ns, r.publish_time_ns + usual[r.topic])
+        if r.publish_time_ns > 0
+        else r.log_time_ns
+        for r in inputs
+    ]
+
+
 def ik_step_ns(diagnostics: list[Recorded], source: str) -> int:
     """The median ``ik_step`` time the IK ``source`` reported (its last diagnostics) [ns]."""
     best = None
@@ -220,8 +254,15 @@ class OfflineIk:
     ) -> None:
         self.config = config
         self.robot = robot
-        self.inputs = inputs
-        self._times = [r.log_time_ns for r in inputs]
+        arrivals = arrival_times(inputs)
+        order = sorted(range(len(inputs)), key=arrivals.__getitem__)
+        self.inputs = [inputs[k] for k in order]
+        self._times = [arrivals[k] for k in order]
+        """When the IK received each input, estimated (:func:`arrival_times`) [ns], sorted."""
+        self._state_seqs = [
+            -1 if r.topic == trackers_topic else _header_seq(r.data) for r in self.inputs
+        ]
+        """``header.seq`` of each joint-state input (-1: a frame, or not decodable)."""
         self.trackers_topic = trackers_topic
         self.follow_recorded = follow_recorded
         self.tolerance_rad = tolerance_rad
@@ -238,24 +279,32 @@ class OfflineIk:
         with recorded_clock() as clock:
 
             def feed(k: int) -> None:
-                rec = self.inputs[k]
+                rec, t_ns = self.inputs[k], self._times[k]
                 used.add(k)
-                clock.t_ns = rec.log_time_ns
+                clock.t_ns = t_ns
                 if rec.topic == self.trackers_topic:
-                    got = server.trackers.receive(rec.data, rec.log_time_ns, rec.topic)
+                    got = server.trackers.receive(rec.data, t_ns, rec.topic)
                     if got is not None:
                         frames.setdefault(got.msg.header.seq, []).append(got)
                 else:
-                    server.joint_state.receive(rec.data, rec.log_time_ns, rec.topic)
+                    server.joint_state.receive(rec.data, t_ns, rec.topic)
 
             prev: JointCommand | None = None
             unknown_anchors: set[str] = set()
             for n, cmd in enumerate(commands):
                 t_start = cmd.header.stamp_ns - step_ns
+                named = cmd.state_seq  # the joint state the step started from (-1: none)
                 while i < len(self.inputs) and self._times[i] <= t_start:
+                    if named >= 0 and self._state_seqs[i] > named:
+                        break  # the IK had not accepted it yet: it waits for a later step
                     if i not in used:
                         feed(i)
                     i += 1
+                if named >= 0:  # it arrived later than estimated: look ahead for it
+                    ahead = bisect.bisect_right(self._times, t_start + LOOK_AHEAD_NS)
+                    for k in range(i, ahead):
+                        if 0 <= self._state_seqs[k] <= named and k not in used:
+                            feed(k)
                 if n == 0 and cmd.header.seq > 0:
                     # The IK ran before the recording: continue from its first recorded
                     # command. Its task anchors (set when each task engaged) are unknown.
@@ -270,7 +319,9 @@ class OfflineIk:
                 if cmd.source_seq >= 0:
                     frame = self._frame(server, frames, cmd.source_seq)
                     if frame is None:  # the IK had it before the recorder: look ahead
-                        for k in range(i, bisect.bisect_right(self._times, t_start + int(5e7))):
+                        for k in range(
+                            i, bisect.bisect_right(self._times, t_start + LOOK_AHEAD_NS)
+                        ):
                             if self.inputs[k].topic == self.trackers_topic and k not in used:
                                 feed(k)
                                 frame = self._frame(server, frames, cmd.source_seq)
@@ -278,7 +329,7 @@ class OfflineIk:
                                     break
                     if frame is None:
                         result.steps.append(_skipped(cmd, "tracker frame not recorded"))
-                        prev = self._carry(server, cmd)
+                        prev = self._carry(server, cmd, t_start)
                         continue
                 fresh = frame is not None and cmd.header.origin_ns == frame.header.origin_ns
                 before = _snapshot(server)
@@ -286,13 +337,13 @@ class OfflineIk:
                 attempt = self._attempt(server, cmd, prev, frame, fresh, t_start, None)
                 if attempt is None:
                     result.steps.append(_skipped(cmd, "no joint state at this step"))
-                    prev = self._carry(server, cmd)
+                    prev = self._carry(server, cmd, t_start)
                     continue
                 if prev is not None and prev.header.seq != cmd.header.seq - 1:
                     lost = cmd.header.seq - prev.header.seq - 1
                     why = f"{lost} command(s) before it not recorded (IK state unknown)"
                     result.steps.append(_skipped(cmd, why))
-                    prev = self._carry(server, cmd)
+                    prev = self._carry(server, cmd, t_start)
                     continue
                 if attempt.max_dq_rad > self.tolerance_rad and self.search:
                     # The step's start time is estimated: a stall (reanchor_gap_ms) or a hold
@@ -313,7 +364,7 @@ class OfflineIk:
                     result.steps.append(_skipped(cmd, why))
                     result.restarts += 1
                     unknown_anchors = set()
-                    prev = self._carry(server, cmd)
+                    prev = self._carry(server, cmd, t_start)
                     continue
                 notes = attempt.notes
                 if attempt.restarted:
@@ -401,19 +452,23 @@ class OfflineIk:
         state was the latest at some instant in between: among the joint states received from
         ``RESTART_WINDOW_NS[0]`` before the previous command to ``[1]`` after this one, the
         one from which the recorded command is one integration step along its own velocity
-        (residual ~1e-16 for the right one; a larger one: that state was not recorded)."""
-        from astro_teleop.common.messages import JointState
-
+        (residual ~1e-16 for the right one; a larger one: that state was not recorded). A
+        command that names its state (``state_seq``, IK servers since it was added) leaves
+        only that one to check."""
         since = prev.header.stamp_ns if prev is not None else t_start
         lo = bisect.bisect_left(self._times, since - RESTART_WINDOW_NS[0])
         hi = bisect.bisect_right(self._times, cmd.header.stamp_ns + RESTART_WINDOW_NS[1])
         q_rec = np.asarray(cmd.position_rad, dtype=float)
         qdot = np.asarray(cmd.velocity_rad_s, dtype=float)
+        named = cmd.state_seq
+        if named >= 0:  # the command names it: only that one, wherever the recorder logged it
+            lo = bisect.bisect_left(self._times, since - LOOK_AHEAD_NS)
+            hi = bisect.bisect_right(self._times, cmd.header.stamp_ns + LOOK_AHEAD_NS)
         best: tuple[float, np.ndarray, np.ndarray] | None = None
         n = 0
         for k in range(lo, hi):
             rec = self.inputs[k]
-            if rec.topic == self.trackers_topic:
+            if rec.topic == self.trackers_topic or (named >= 0 and self._state_seqs[k] != named):
                 continue
             try:
                 st = decode(rec.data, JointState)
@@ -432,13 +487,15 @@ class OfflineIk:
         return best[1], best[2], f"state chosen among {n}, residual {best[0]:.1e} rad", best[0]
 
     @staticmethod
-    def _carry(server: IkServer, cmd: JointCommand) -> JointCommand | None:
+    def _carry(server: IkServer, cmd: JointCommand, t_start: int) -> JointCommand | None:
         """After a step that could not be re-run (its input was not recorded): take the
         recorded command as that step's result and continue from it, so the steps after it
-        stay comparable."""
+        stay comparable. That step ran at ``t_start`` [ns] (estimated): the stall rule of the
+        next step counts from it, not from the last step re-run before the gap."""
         if server.q_cmd is None:
             return None
         _follow(server, cmd)
+        server._last_tick_ns = t_start
         return cmd
 
     def _dt_s(self, cmd: JointCommand, q0: np.ndarray, prev: JointCommand | None) -> float:
