@@ -52,6 +52,9 @@ from astro_teleop.services.recorder.reader import Recorded
 
 DEFAULT_STEP_NS = 1_000_000
 """Step time assumed when the recording has no IK diagnostics [ns]."""
+ROUNDING_RAD = 1e-12
+"""A re-run step this close to its recorded command [rad, rad/s] differs only by the re-run's
+own rounding: it continues from the recorded command's exact values."""
 LOOK_AHEAD_NS = 1_000_000_000
 """How far past a step's estimated start a frame or state it used is looked for [ns] (one the
 IK had before the recorder logged it)."""
@@ -389,7 +392,15 @@ class OfflineIk:
                     )
                 )
                 prev = cmd
-                if self.follow_recorded:
+                if self.follow_recorded or (
+                    result.steps[-1].max_dq_rad <= ROUNDING_RAD
+                    and float(np.max(result.steps[-1].dqdot_rad_s, initial=0.0)) <= ROUNDING_RAD
+                ):
+                    # Within rounding of the recorded command, which holds the IK's own state
+                    # bit for bit (float64 on the wire): continue from those bits. The ulps
+                    # the re-run adds (its dt is recovered to a few ulps in a few steps) would
+                    # otherwise flip a threshold of the limits' braking logic later on (1e-14
+                    # rad moved a step by 1.6e-4 rad at a joint limit's envelope).
                     _follow(server, cmd)
         return result
 
