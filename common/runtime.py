@@ -333,7 +333,10 @@ class Inbox(Generic[M]):
 
     def latest(self) -> Received[M] | None:
         if self._ring is not None:
-            sample = self._ring.try_recv()
+            try:
+                sample = self._ring.try_recv()
+            except zenoh.ZError:  # undeclared (the service is stopping): the last one stays
+                sample = None
             if sample is not None:
                 self.on_sample(sample)
         with self._lock:

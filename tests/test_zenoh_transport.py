@@ -142,6 +142,8 @@ def test_a_newest_only_subscription_decodes_just_the_newest_sample_when_read() -
         a.put(keys.joint_state, b"\x00garbage")
         assert _wait(lambda: (inbox.latest(), drops.counts.get("malformed_joint_state", 0))[1])
         assert inbox.latest().msg.header.seq == newest  # type: ignore[union-attr]
+    # Read after its service stopped (the subscription undeclared): the last one, no error.
+    assert inbox.latest().msg.header.seq == newest  # type: ignore[union-attr]
 
 
 def test_peer_opens_before_its_router_and_connects_when_it_appears() -> None:
