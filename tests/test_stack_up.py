@@ -81,7 +81,7 @@ def test_a_killed_up_leaves_no_service_running() -> None:
         proc.wait(10)
         proc.stdout.close()  # type: ignore[union-attr]
     wait = threading.Event()
-    for _ in range(100):
+    for _ in range(300):  # within 15 s (each stops cleanly: with a core busy, once > 5 s)
         if not _running_with(marker):
             break
         wait.wait(0.05)

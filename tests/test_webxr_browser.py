@@ -454,15 +454,23 @@ def _drive_whole_stack(headset: EmulatedHeadset, obs: Any) -> None:
         f"the bridge never followed IK commands: {obs.diagnostics}"
     )
 
-    # Move the right controller 15 cm forward (WebXR -z): the robot's right arm moves.
-    t = time.time_ns()
-    sweep_right(right, -0.15)
-    # The arm follows at its acceleration limit, later on a busy machine: wait for it.
-    obs.wait(lambda: right_arm_range(t) > 0.1, 6.0)
-    time.sleep(0.3)
-    moved = right_arm_range(t)
+    # Move the right controller 15 cm forward (WebXR -z): the robot's right arm moves. The arm
+    # follows at its acceleration limit, later on a busy machine: wait for it. With a core busy
+    # the IK may stall past its re-anchor gap during the sweep and then, by design, not catch
+    # up on the motion made meanwhile (once 0.049 rad came through): sweep back and forth, up
+    # to three times, until the arm has moved.
+    moved = 0.0
+    for sweep in range(3):
+        dz = -0.15 if sweep % 2 == 0 else 0.15
+        t = time.time_ns()
+        sweep_right(right, dz)
+        right = [right[0], right[1], right[2] + dz]
+        obs.wait(lambda since=t: right_arm_range(since) > 0.1, 6.0)
+        time.sleep(0.3)
+        moved = right_arm_range(t)
+        if moved > 0.05:
+            break
     assert moved > 0.05, f"right arm moved only {moved:.3f} rad; {_why_still(obs)}"
-    right = [right[0], right[1], right[2] - 0.15]
 
     # Hold A (clutch right arm) and bring the controller back: the arm holds.
     headset.button("right", "a-button", 1)
