@@ -478,7 +478,11 @@ def test_over_zenoh_the_guard_holds_a_barrier_ignoring_commander_and_the_preview
     assert diag.counters["collision_guard_trips"] == 1
     assert {s.stage for s in diag.latencies} >= {"collision_guard"}
     modes = transitions([s.mode for s in states])
-    assert modes[-3:] == ["following", "fault", "following"] and "fault" not in modes[:-2], modes
+    # One fault, between following before and after. (A watchdog hold may come in between
+    # too: with a core busy, this test's own commander once paused past the watchdog.)
+    assert modes.count("fault") == 1 and modes[-1] == "following", modes
+    i = modes.index("fault")
+    assert modes[i - 1 : i + 2] == ["following", "fault", "following"], modes
     # The reference (the setpoints sent to the driver) and the measured state.
     k_trip = int(np.argmax(latched))
     bound = braking_bound_m(robot, v[k_trip - 1])
