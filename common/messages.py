@@ -811,10 +811,15 @@ def _fast_value(hint: Any, expr: str, env: dict[str, Any], lines: list[str], var
         add(f"    {var} = {var}_check({expr}, '')")
 
 
+def _fast_env(**extra: Any) -> dict[str, Any]:
+    """The names a generated decoder's source refers to."""
+    return {"_RefusedError": _RefusedError, "_fast_floats": _fast_floats,
+            "_fast_strs": _fast_strs, **extra}  # fmt: skip
+
+
 def _fast_item(hint: Any) -> typing.Callable[[Any], Any]:
     """A one-value fast check of ``hint`` (list items, map values)."""
-    env: dict[str, Any] = {"_RefusedError": _RefusedError, "_fast_floats": _fast_floats,
-                           "_fast_strs": _fast_strs}  # fmt: skip
+    env = _fast_env()
     lines = ["def item(x):"]
     _fast_value(hint, "x", env, lines, "v")
     lines.append("    return v")
@@ -824,8 +829,7 @@ def _fast_item(hint: Any) -> typing.Callable[[Any], Any]:
 
 def _generate_fast_decoder(cls: type) -> typing.Callable[[Any], Any]:
     plan = _plan(cls)
-    env: dict[str, Any] = {"_RefusedError": _RefusedError, "_fast_floats": _fast_floats,
-                           "_fast_strs": _fast_strs, "cls": cls, "names": plan.names}  # fmt: skip
+    env = _fast_env(cls=cls, names=plan.names)
     lines = [
         "def decode_fast(d):",
         "    if type(d) is not dict or d.keys() != names: raise _RefusedError",
