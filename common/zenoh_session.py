@@ -20,7 +20,9 @@ from typing import Literal
 
 import zenoh
 
+from astro_teleop.common.access import KEY_TABLE, SERVICE_ROLE
 from astro_teleop.common.config import ConfigError
+from astro_teleop.common.keys import Keys
 from astro_teleop.common.messages import MAX_MESSAGE_BYTES
 from astro_teleop.common.startup import StartupError
 from astro_teleop.common.tls import ZenohTls, check_certificate
@@ -39,12 +41,23 @@ DEFAULT_INGRESS_MAX_RATE_HZ: dict[str, float] = {
     "**/trackers": 1000.0,  # legit: one operator's frames, 90 Hz (a headset: <= 120 Hz)
     "**/grasp_command": 500.0,  # legit: 10 Hz, and at once on change (<= the frame rate)
     "**/ik/preview": 300.0,  # legit: 30 Hz
-    "**/diagnostics": 50.0,  # legit: 2 Hz per service
+    # legit: 2 Hz per service; one rule per service (see ZenohConfig.ingress_max_rate_hz)
+    **{f"**/{service}/diagnostics": 50.0 for service in SERVICE_ROLE},
 }
-"""Default :attr:`ZenohConfig.ingress_max_rate_hz` [Hz]: ~10x each key's legit rate. The
-500 Hz ``joint_state`` and the 250..2000 Hz ``joint_command`` are left out: their publishers
-may legitimately send two messages within a fraction of a millisecond (a catch-up, a test), and
-Zenoh's rate limit would drop the second, newer one."""
+"""Default :attr:`ZenohConfig.ingress_max_rate_hz` [Hz]: ~10x each key's legit rate, one rule
+per key. The 500 Hz ``joint_state`` and the 250..2000 Hz ``joint_command`` are left out: their
+publishers may legitimately send two messages within a fraction of a millisecond (a catch-up, a
+test), and Zenoh's rate limit would drop the second, newer one."""
+
+
+def stack_keys(keys: Keys) -> list[str]:
+    """Every key the stack puts under ``keys``' root: the data keys, each service's
+    diagnostics, and two members of each family (``camera/*``: ``camera/a``, ``camera/b``)."""
+    paths = [k.path for k in KEY_TABLE] + [f"{s}/diagnostics" for s in SERVICE_ROLE]
+    members = [p.replace("*", name) for p in paths for name in ("a", "b")]
+    return [f"{keys.root}/{path}" for path in dict.fromkeys(members)]
+
+
 INGRESS_RULE_ID = "astro_teleop_ingress_max_rate"
 ZENOH_MAX_QUEUE_BATCHES = 64
 """Longest transmission queue allowed per priority [batches]: each batch is up to 64 KiB, per
@@ -85,12 +98,18 @@ class ZenohConfig:
             this rate in Zenoh, before Python, while the legit publisher, on its own link,
             keeps its full rate. A message arriving sooner than ``1 / rate`` after the last one
             let in on the same link and rule is dropped: keep each rate well above the key's
-            legit rate (defaults: ~10x, :data:`DEFAULT_INGRESS_MAX_RATE_HZ`). Publishers whose
-            traffic a router forwards (client mode) share the router's link, hence its
-            budget, with whatever else it forwards. A flood arrives in batches, and one
-            message per batch gets in: ``benchmarks/bench_flood.py``'s 10 000 msg/s of garbage
-            reached the preview's Python ~5x less often. A table given here replaces the
-            defaults; empty: no limit.
+            legit rate (defaults: ~10x, :data:`DEFAULT_INGRESS_MAX_RATE_HZ`). A flood arrives
+            in batches, and one message per batch gets in: ``benchmarks/bench_flood.py``'s
+            10 000 msg/s of garbage reached the preview's Python ~5x less often. A table given
+            here replaces the defaults; empty: no limit.
+            Each rule must match one of the stack's keys (:func:`stack_keys`, checked under
+            the default root): Zenoh keeps one budget per rule and link, shared by every key
+            the rule matches, and through a router (client mode) every publisher arrives on
+            the same link. A ``**/diagnostics`` rule dropped every IK diagnostics message that
+            came within 20 ms after the bridge's: both are 2 Hz timers, so a subscriber to
+            ``*/diagnostics`` lost one service for as long as their phases stayed that close
+            (a whole run). Two robots' stacks sharing one router link share a ``**/`` rule's
+            budget the same way: give them rules under their own roots.
         tx_queue_batches: batches each priority's transmission queue holds per link
             (``transport/link/tx/queue/size``, every priority). Zenoh's default, 2, drops a
             put when two express messages still wait for the link after 1 ms
@@ -135,10 +154,19 @@ class ZenohConfig:
             if not rate_hz > 0.0:  # also NaN
                 raise ConfigError(name, f"must be > 0 Hz, got {rate_hz}")
             try:
-                zenoh.KeyExpr(key)
+                rule = zenoh.KeyExpr(key)
             except zenoh.ZError as exc:
                 reason = str(exc).split(" at /")[0]
                 raise ConfigError(name, f"not a Zenoh key expression: {reason}") from None
+            matched = [k for k in stack_keys(Keys()) if rule.intersects(zenoh.KeyExpr(k))]
+            if len(matched) > 1:
+                example = matched[0].replace(Keys().root, "**", 1)
+                raise ConfigError(
+                    name,
+                    f"matches {len(matched)} keys ({', '.join(matched)}): Zenoh keeps one "
+                    "budget per rule and link, so through a router one key's messages crowd "
+                    f"the others' out; give one rule per key, e.g. {example!r}",
+                )
 
     def _check_secure_links(self) -> None:
         if self.mode == "peer":

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -54,14 +55,15 @@ def read_until(proc: subprocess.Popen[str], text: str) -> str:
 def interrupt_and_wait(proc: subprocess.Popen[str], timeout_s: float) -> tuple[float, str]:
     """SIGINT the process group; return (seconds it took to exit, its output). Kills on timeout."""
     t0 = time.monotonic()
-    os.killpg(proc.pid, signal.SIGINT)
+    with contextlib.suppress(ProcessLookupError):  # already ended, its group gone
+        os.killpg(proc.pid, signal.SIGINT)
     try:
         out, _ = proc.communicate(timeout=timeout_s)
     except subprocess.TimeoutExpired:
         os.killpg(proc.pid, signal.SIGKILL)
         out, _ = proc.communicate()
         return float("inf"), out
-    return time.monotonic() - t0, out
+    return time.monotonic() - t0, out or ""
 
 
 @dataclass

@@ -268,3 +268,66 @@ def test_an_outside_flood_is_cut_per_link_and_the_legit_publisher_keeps_its_rate
         assert got["junk"] <= 120, got
     else:
         assert got["junk"] >= 1000, got
+
+
+def _diagnostics_received(receiver_conf: zenoh.Config, endpoint: str) -> dict[str, int]:
+    """The bridge's and the IK's diagnostics keys, each put 10 times, the IK's 5 ms after the
+    bridge's (two 2 Hz timers in phase), by a client of the router at ``endpoint``; how many of
+    each a client subscribed to ``*/diagnostics`` through the same router received."""
+    keys = Keys()
+    names = {keys.diagnostics("bridge"): "bridge", keys.diagnostics("ik"): "ik"}
+    got = dict.fromkeys(names.values(), 0)
+    lock = threading.Lock()
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        with lock:
+            got[names[str(sample.key_expr)]] += 1
+
+    client = ZenohConfig(mode="client", connect=[endpoint])
+    with zenoh.open(receiver_conf) as receiver, open_session(client) as sender:
+        receiver.declare_subscriber(keys.all_diagnostics, on_sample)
+        bridge = sender.declare_publisher(keys.diagnostics("bridge"))
+        ik = sender.declare_publisher(keys.diagnostics("ik"))
+        assert _wait(lambda: (bridge.put(b"probe"), got["bridge"] > 0)[1], 10.0)
+        tick = threading.Event()
+        tick.wait(0.1)
+        with lock:
+            got.update(bridge=0, ik=0)
+        for _ in range(10):
+            bridge.put(b"bridge")
+            tick.wait(0.005)
+            ik.put(b"ik")
+            tick.wait(0.2)
+        _wait(lambda: got == {"bridge": 10, "ik": 10}, 2.0)
+    return got
+
+
+def test_through_a_router_every_service_s_diagnostics_arrive_under_the_rate_limit() -> None:
+    """Through a router all publishers share one link, and Zenoh's rate limit keeps one budget
+    per rule and link: the default rules are one per key, so the IK's diagnostics, 5 ms after
+    the bridge's, all arrive. The control, one ``**/diagnostics`` rule (the earlier default),
+    drops them all: that is how a secure stack's recorder lost the IK for a whole run."""
+    with loopback_router() as (_, endpoint):
+        client = ZenohConfig(mode="client", connect=[endpoint])
+        assert _diagnostics_received(build_zenoh_config(client), endpoint) == {
+            "bridge": 10,
+            "ik": 10,
+        }
+        shared = build_zenoh_config(
+            ZenohConfig(mode="client", connect=[endpoint], ingress_max_rate_hz={})
+        )
+        rule = {"key_expr": "**/diagnostics", "freq": 50.0}
+        shared.insert_json5(
+            "downsampling",
+            json.dumps([{"flows": ["ingress"], "messages": ["put"], "rules": [rule]}]),
+        )
+        got = _diagnostics_received(shared, endpoint)
+    assert got["bridge"] == 10 and got["ik"] <= 1, got
+
+
+def test_a_rate_limit_rule_matching_several_keys_is_refused_with_one_rule_per_key() -> None:
+    with pytest.raises(ConfigError, match=r"ingress_max_rate_hz\.\*\*/diagnostics: matches 6 keys"):
+        ZenohConfig(ingress_max_rate_hz={"**/diagnostics": 50.0})
+    with pytest.raises(ConfigError, match=r"one rule per key, e\.g\. '\*\*/camera/a'"):
+        ZenohConfig(ingress_max_rate_hz={"**/camera/*": 50.0})
+    assert ZenohConfig(ingress_max_rate_hz={"**/camera/head": 30.0}).ingress_max_rate_hz
