@@ -102,8 +102,8 @@ class ZenohConfig:
             in batches, and one message per batch gets in: ``benchmarks/bench_flood.py``'s
             10 000 msg/s of garbage reached the preview's Python ~5x less often. A table given
             here replaces the defaults; empty: no limit.
-            Each rule must match one of the stack's keys (:func:`stack_keys`, checked under
-            the default root): Zenoh keeps one budget per rule and link, shared by every key
+            A rule may match at most one of the stack's keys (:func:`stack_keys`, checked
+            under the default root): Zenoh keeps one budget per rule and link, shared by every key
             the rule matches, and through a router (client mode) every publisher arrives on
             the same link. A ``**/diagnostics`` rule dropped every IK diagnostics message that
             came within 20 ms after the bridge's: both are 2 Hz timers, so a subscriber to

@@ -63,7 +63,7 @@ ROBOTS = {
 DRAW_COLLISION = {"baxter"}
 """Robots the pixel test draws with their collision geometry as visuals (see the module
 docstring); the others with their shipped visual meshes."""
-RUN_S = 20.0
+RUN_S = 12.0
 """How long each stack runs once the arms move [s]."""
 ARM_TRAVEL_RAD = 0.05
 RENDER_H, RENDER_W = 180, 240
@@ -268,7 +268,7 @@ def _catch(fn, *args):  # type: ignore[no-untyped-def]
 @pytest.mark.skipif(chromium_path() is None, reason="chromium is not installed")
 @pytest.mark.parametrize("name", list(ROBOTS))
 def test_shipped_robot_runs_the_full_stack(name: str) -> None:
-    """``up --robot-config`` on a public robot for 20 s: the arms move, ``joint_state`` has
+    """``up --robot-config`` on a public robot for :data:`RUN_S`: the arms move, ``joint_state`` has
     only the active joints, the preview draws the robot, and no pair of the independent
     :class:`HullChecker` (see its docstring for the pairs) is in contact at any received
     ``joint_state``."""

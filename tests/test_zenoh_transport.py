@@ -298,7 +298,8 @@ def _diagnostics_received(receiver_conf: zenoh.Config, endpoint: str) -> dict[st
             tick.wait(0.005)
             ik.put(b"ik")
             tick.wait(0.2)
-        _wait(lambda: got == {"bridge": 10, "ik": 10}, 2.0)
+        _wait(lambda: got["bridge"] == 10, 2.0)
+        tick.wait(0.1)  # the IK's last one, 5 ms later, if it comes
     return got
 
 
