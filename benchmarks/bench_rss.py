@@ -35,7 +35,7 @@ import msgpack
 import zenoh
 
 from astro_teleop.common.keys import SERVICES, Keys
-from astro_teleop.common.messages import DropCounter, JointState
+from astro_teleop.common.messages import SCHEMA_VERSION, DropCounter, JointState
 from astro_teleop.common.runtime import Inbox
 from astro_teleop.common.zenoh_session import ZenohConfig, open_session
 from astro_teleop.services.launcher import die_with_parent
@@ -258,7 +258,7 @@ def robot_keys(keys: Keys) -> list[str]:
 def huge_payloads(size_b: int) -> list[bytes]:
     """Random bytes, and a valid msgpack map that looks like a message, of ``size_b`` bytes."""
     raw = os.urandom(size_b)
-    body = {"type": "trackers", "schema": 1, "pad": b""}
+    body = {"type": "trackers", "schema": SCHEMA_VERSION, "pad": b""}
     over = len(msgpack.packb(body, use_bin_type=True)) + 5
     body["pad"] = raw[: max(0, size_b - over)]
     return [raw, msgpack.packb(body, use_bin_type=True)]

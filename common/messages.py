@@ -37,8 +37,8 @@ from typing import Any, ClassVar, Literal, get_args, get_origin, get_type_hints
 
 import msgpack
 
-SCHEMA_VERSION = 1
-"""Bumped on any incompatible change of a message below."""
+SCHEMA_VERSION = 2
+"""Bumped on any incompatible change of a message below. 2: ``JointCommand.state_seq``."""
 
 MAX_MESSAGE_BYTES = 1 << 20
 """Larger payloads are rejected before decoding [bytes]."""

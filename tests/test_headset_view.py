@@ -22,6 +22,7 @@ from websockets.typing import Origin
 from astro_teleop.common.config import ConfigError, from_mapping
 from astro_teleop.common.keys import Keys
 from astro_teleop.common.messages import (
+    SCHEMA_VERSION,
     CameraFrame,
     DropCounter,
     Header,
@@ -258,7 +259,7 @@ def test_camera_frames_decode_to_the_spec_and_bad_ones_are_counted(scene: Headse
         camera_payload(3, width=0),
         camera_payload(4, data=b"not a jpeg"),
         camera_payload(5, extra=1),
-        msgpack.packb({"type": "camera_frame", "schema": 1}),
+        msgpack.packb({"type": "camera_frame", "schema": SCHEMA_VERSION}),
         b"\x00garbage",
     ]
     for payload in bad:

@@ -476,7 +476,7 @@ SCHEMA_ROWS = {
     "no_tracker_valid": (_drop("trackers", "valid"), "missing_field"),
     "no_tracker_sensed_ns": (_drop("trackers", "sensed_ns"), "missing_field"),
     "no_controller_layout": (_drop("controllers", "layout"), "missing_field"),
-    "schema_1.0": (_set(1.0, "schema"), "wrong_schema"),
+    "schema_2.0": (_set(2.0, "schema"), "wrong_schema"),
     "schema_true": (_set(True, "schema"), "wrong_schema"),
     "frame_world": (_set("world", "frame"), "unknown_value"),
     "unknown_engaged_set": (

@@ -164,7 +164,7 @@ def _raw(msg: object) -> dict:
     [
         (lambda d: d.update(type="nope"), "type"),
         (lambda d: d.update(schema=99), "schema"),
-        (lambda d: d.update(schema=1.0), "schema"),
+        (lambda d: d.update(schema=float(m.SCHEMA_VERSION)), "schema"),
         (lambda d: d.update(schema=True), "schema"),
         (lambda d: d.pop("schema"), "schema"),
         (lambda d: d.pop("names"), "names"),
@@ -364,7 +364,7 @@ def test_camera_frame_rejections_carry_their_reason(mutate, code: str) -> None:
         ),
         (lambda d: d["trackers"][0].update(valid=1), "wrong_type"),
         (lambda d: d["header"].update(origin_ns=1.0), "wrong_type"),
-        (lambda d: d.update(schema=1.0), "wrong_schema"),
+        (lambda d: d.update(schema=float(m.SCHEMA_VERSION)), "wrong_schema"),
         (lambda d: d.pop("frame"), "missing_field"),
         (lambda d: d.update(extra=1), "unknown_field"),
     ],

@@ -73,7 +73,7 @@ def test_ctrl_c_finalises_a_file_with_every_payload_bit_exact(tmp_path: Path) ->
         for schema, channel, message in reader.iter_messages(log_time_order=False):
             got.setdefault(channel.topic, []).append(message.data)
             if channel.topic == KEYS.joint_state:
-                assert schema is not None and schema.name == "astro_teleop.JointState.v1"
+                assert schema is not None and schema.name == "astro_teleop.JointState.v2"
                 assert channel.message_encoding == "msgpack"
                 header = decode(message.data, JointState).header
                 assert message.publish_time == header.stamp_ns

@@ -19,6 +19,7 @@ from test_record_support import (
 
 from astro_teleop.common.keys import Keys
 from astro_teleop.common.messages import (
+    SCHEMA_VERSION,
     Diagnostics,
     Header,
     JointCommand,
@@ -211,7 +212,7 @@ def test_the_rerun_takes_a_starved_recorder_s_late_stamps_back_to_the_arrival() 
     from astro_teleop.services.recorder.reader import Recorded
 
     def rec(topic: str, published: int, logged: int) -> Recorded:
-        return Recorded(topic, logged, published, b"", "msgpack", "astro_teleop.JointState.v1")
+        return Recorded(topic, logged, published, b"", "msgpack", "astro_teleop.JointState.v2")
 
     clock_offset = 7_000_000_000  # the recorder's clock 7 s ahead of the publishers'
     inputs = [rec("a/joint_state", t, t + clock_offset + 300_000) for t in range(0, 10**8, 10**6)]
@@ -222,3 +223,33 @@ def test_the_rerun_takes_a_starved_recorder_s_late_stamps_back_to_the_arrival() 
     assert got[40] == 40 * 10**6 + clock_offset + 300_000, "the late one, back at its arrival"
     assert got[:40] == [r.log_time_ns for r in inputs[:40]]
     assert got[-2] == inputs[-2].log_time_ns and got[-1] == 1234
+
+
+def _old_schema_recording(path: Path) -> Path:
+    """A recording whose metadata says its messages follow schema 1 (before
+    ``JointCommand.state_seq``), as the recorder of that version wrote it."""
+    from mcap.writer import Writer
+
+    from astro_teleop.services.recorder.static_info import META_RECORDING, META_SOFTWARE
+
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start(profile="astro_teleop", library="test")
+        w.add_metadata(META_RECORDING, {"key_root": Keys().root, "schema_version": "1"})
+        w.add_metadata(META_SOFTWARE, {"astro-teleop": "0.1.0", "git_commit": "c0ffee"})
+        w.finish()
+    return path
+
+
+@pytest.mark.parametrize("command", ["rerun", "replay"])
+def test_a_recording_of_another_schema_is_refused_naming_both_versions(
+    tmp_path: Path, command: str
+) -> None:
+    old = _old_schema_recording(tmp_path / "old.mcap")
+    out = subprocess.run([*CLI, command, str(old)], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 1, out
+    assert (
+        f"its messages follow schema 1, this install decodes schema {SCHEMA_VERSION} only"
+        in out.stderr
+        and "astro-teleop 0.1.0, git_commit c0ffee" in out.stderr
+    ), out.stderr

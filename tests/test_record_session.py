@@ -192,13 +192,13 @@ def test_every_message_decodes_and_matches_its_channels_schema(session: Path) ->
             _check(value, doc, doc.get("$defs", {}), channel.topic)
             seen[schema.name] = seen.get(schema.name, 0) + 1
     for name in (
-        "astro_teleop.TrackerFrame.v1",
-        "astro_teleop.JointState.v1",
-        "astro_teleop.JointCommand.v1",
-        "astro_teleop.GraspCommand.v1",
-        "astro_teleop.IkPreview.v1",
-        "astro_teleop.Diagnostics.v1",
-        "astro_teleop.CameraFrame.v1",  # the simulator's head camera: recorded by table
+        "astro_teleop.TrackerFrame.v2",
+        "astro_teleop.JointState.v2",
+        "astro_teleop.JointCommand.v2",
+        "astro_teleop.GraspCommand.v2",
+        "astro_teleop.IkPreview.v2",
+        "astro_teleop.Diagnostics.v2",
+        "astro_teleop.CameraFrame.v2",  # the simulator's head camera: recorded by table
         "astro_teleop.Liveliness",
         "foxglove.Log",
         "astro_teleop.foxglove.JointState",

@@ -204,7 +204,7 @@ def test_gap_counter_counts_missing_per_run_and_late_joiners_are_no_gap() -> Non
 @pytest.mark.parametrize("msg_type", sorted(MESSAGE_TYPES))
 def test_every_message_type_has_a_schema_naming_type_and_version(msg_type: str) -> None:
     schema = json.loads(json.dumps(json_schema(msg_type)))
-    assert schema["title"] == schema_name(msg_type) and schema_name(msg_type).endswith(".v1")
+    assert schema["title"] == schema_name(msg_type) and schema_name(msg_type).endswith(".v2")
     assert schema["x-message-type"] == msg_type
     cls = MESSAGE_TYPES[msg_type]
     fields = {f.name for f in dataclasses.fields(cls)} | {"type", "schema"}

@@ -245,6 +245,7 @@ def run(args: argparse.Namespace) -> int:
     config = load_toml(ReplayConfig, args.config, common_overrides(args))
     try:
         recording = RecordingFile(args.file)
+        recording.check_schema()
         meta = recording.metadata().get(META_RECORDING, {})
         topics = recording.topics()
     except RecordingError as exc:

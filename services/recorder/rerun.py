@@ -135,6 +135,7 @@ def run(args: argparse.Namespace) -> int:
     config = load_toml(IkServerConfig, args.ik_config)
     try:
         recording = RecordingFile(args.file)
+        recording.check_schema()
         meta = recording.metadata()
         root = meta.get(META_RECORDING, {}).get("key_root", "astro_teleop/astro")
         with tempfile.TemporaryDirectory() as tmp:
