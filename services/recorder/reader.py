@@ -106,27 +106,6 @@ class RecordingFile:
                 out[r.name] = dict(r.metadata)
         return out
 
-    def check_schema(self) -> None:
-        """Raise :class:`RecordingError` when the file's messages follow another schema version
-        than this install decodes (its ``astro_teleop.recording`` metadata names the version;
-        a file without it is let through, and its messages tell when they are decoded)."""
-        from astro_teleop.common.messages import SCHEMA_VERSION
-        from astro_teleop.services.recorder.static_info import META_RECORDING, META_SOFTWARE
-
-        meta = self.metadata()
-        recorded = meta.get(META_RECORDING, {}).get("schema_version")
-        if recorded is None or recorded == str(SCHEMA_VERSION):
-            return
-        software = meta.get(META_SOFTWARE, {})
-        made_by = ", ".join(
-            f"{k} {software[k]}" for k in ("astro-teleop", "git_commit") if k in software
-        )
-        raise RecordingError(
-            f"{self.path}: its messages follow schema {recorded}, this install decodes schema "
-            f"{SCHEMA_VERSION} only (common/messages.py SCHEMA_VERSION); read it with the "
-            f"astro-teleop that recorded it ({made_by or 'its version is not recorded'})"
-        )
-
     def attachments(self) -> dict[str, bytes]:
         """Attachments by name."""
         out: dict[str, bytes] = {}
@@ -237,3 +216,25 @@ def recover(src: str | Path, dst: str | Path) -> int:
         w.add_metadata("astro_teleop.recovered", {"from": str(src), "messages": str(n)})
         w.finish()
     return n
+
+
+def check_schema(path: Path | str, meta: dict[str, dict[str, str]]) -> None:
+    """Raise :class:`RecordingError` when the recording at ``path``, whose metadata is ``meta``
+    (:meth:`RecordingFile.metadata`), holds messages of another schema version than this
+    install decodes (its ``astro_teleop.recording`` metadata names the version; a file without
+    it is let through, and its messages tell when they are decoded)."""
+    from astro_teleop.common.messages import SCHEMA_VERSION
+    from astro_teleop.services.recorder.static_info import META_RECORDING, META_SOFTWARE
+
+    recorded = meta.get(META_RECORDING, {}).get("schema_version")
+    if recorded is None or recorded == str(SCHEMA_VERSION):
+        return
+    software = meta.get(META_SOFTWARE, {})
+    made_by = ", ".join(
+        f"{k} {software[k]}" for k in ("astro-teleop", "git_commit") if k in software
+    )
+    raise RecordingError(
+        f"{path}: its messages follow schema {recorded}, this install decodes schema "
+        f"{SCHEMA_VERSION} only (common/messages.py SCHEMA_VERSION); read it with the "
+        f"astro-teleop that recorded it ({made_by or 'its version is not recorded'})"
+    )

@@ -236,7 +236,11 @@ def run(args: argparse.Namespace) -> int:
     from astro_teleop.common.zenoh_session import open_session
     from astro_teleop.services.recorder.config import ReplayConfig
     from astro_teleop.services.recorder.hardware_guard import HardwareGuard
-    from astro_teleop.services.recorder.reader import RecordingError, RecordingFile
+    from astro_teleop.services.recorder.reader import (
+        RecordingError,
+        RecordingFile,
+        check_schema,
+    )
     from astro_teleop.services.recorder.static_info import META_RECORDING
 
     setup_logging(args.log_level)
@@ -245,8 +249,9 @@ def run(args: argparse.Namespace) -> int:
     config = load_toml(ReplayConfig, args.config, common_overrides(args))
     try:
         recording = RecordingFile(args.file)
-        recording.check_schema()
-        meta = recording.metadata().get(META_RECORDING, {})
+        all_meta = recording.metadata()
+        check_schema(args.file, all_meta)
+        meta = all_meta.get(META_RECORDING, {})
         topics = recording.topics()
     except RecordingError as exc:
         log.error("%s", exc)

@@ -122,7 +122,11 @@ def run(args: argparse.Namespace) -> int:
     from astro_teleop.common.runtime import setup_logging
     from astro_teleop.services.ik_server.config import IkServerConfig
     from astro_teleop.services.recorder.offline_ik import OfflineIk, command_runs, ik_step_ns
-    from astro_teleop.services.recorder.reader import RecordingError, RecordingFile
+    from astro_teleop.services.recorder.reader import (
+        RecordingError,
+        RecordingFile,
+        check_schema,
+    )
     from astro_teleop.services.recorder.robot_files import extract_robot
     from astro_teleop.services.recorder.static_info import META_RECORDING, META_SOFTWARE
 
@@ -135,8 +139,8 @@ def run(args: argparse.Namespace) -> int:
     config = load_toml(IkServerConfig, args.ik_config)
     try:
         recording = RecordingFile(args.file)
-        recording.check_schema()
         meta = recording.metadata()
+        check_schema(args.file, meta)
         root = meta.get(META_RECORDING, {}).get("key_root", "astro_teleop/astro")
         with tempfile.TemporaryDirectory() as tmp:
             robot_path = (
